@@ -1,0 +1,46 @@
+# RugBot companion: two commands do everything.
+#   make paper  -- set up, then regenerate every table and figure at paper scale into figures/
+#   make test   -- set up, then run the test suite (this is what CI runs)
+# make setup is the shared, idempotent set-up; make quick runs the whole paper at quick scale.
+
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.rugbot-installed
+QUICK_OUT ?= out/quick
+export MUJOCO_GL ?= osmesa
+export PYOPENGL_PLATFORM ?= osmesa
+
+.PHONY: setup paper quick test lock clean-quick
+
+setup: $(STAMP) osmesa
+
+# The virtual environment, rebuilt only when the lock or the package metadata changes.
+$(STAMP): environment.lock pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r environment.lock
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	$(PY) -m ipykernel install --sys-prefix --name python3 >/dev/null
+	@touch $(STAMP)
+
+# MuJoCo renders headless through OSMesa; install Debian's libosmesa6 only when it is missing.
+osmesa:
+	@ldconfig -p | grep -q libOSMesa.so || { \
+	  echo "installing libosmesa6 (headless OpenGL for MuJoCo rendering)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libosmesa6 >/dev/null; }
+
+paper: setup
+	RUGBOT_OUT=figures $(VENV)/bin/papermill notebooks/00_paper.ipynb notebooks/executed/00_paper.ipynb -p profile paper
+
+quick: setup
+	RUGBOT_OUT=$(QUICK_OUT) $(VENV)/bin/papermill notebooks/00_paper.ipynb $(QUICK_OUT)/executed/00_paper.ipynb -p profile quick
+
+test: setup
+	$(PY) -m pytest -q tests
+
+# Regenerate environment.lock from the ranges in pyproject.toml (CPython 3.11, Linux x86-64).
+lock:
+	$(PYTHON) -m venv /tmp/rugbot-piptools && /tmp/rugbot-piptools/bin/pip install --quiet pip-tools
+	/tmp/rugbot-piptools/bin/pip-compile --all-extras --strip-extras --no-emit-index-url \
+	  --no-emit-find-links --no-header --annotation-style=line -o environment.lock pyproject.toml

@@ -1,0 +1,71 @@
+"""Where things go: the cache (expensive, content-keyed intermediates) and the output folder.
+
+* cache: ``RUGBOT_CACHE`` or ``<repo>/.cache``. Every entry is keyed by a hash of exactly the
+  inputs it depends on, and written atomically (temp file in the same folder, then rename),
+  so a killed run never leaves a half-written entry.
+* output: ``RUGBOT_OUT`` or ``<repo>/figures`` -- tables and figures. The quick profile and the
+  tests write elsewhere, so they never overwrite the committed paper-profile figures.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import tempfile
+from pathlib import Path
+
+from rugbot.params import REPO_ROOT
+
+
+def cache_dir(*parts: str) -> Path:
+    d = Path(os.environ.get("RUGBOT_CACHE", REPO_ROOT / ".cache")).joinpath(*parts)
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def out_dir(profile: str | None = None) -> Path:
+    """Output folder for tables and figures.
+
+    ``RUGBOT_OUT`` wins; otherwise the paper profile writes to ``figures/`` and any other
+    profile to ``out/<profile>/`` so a quick run never touches the committed figures.
+    """
+    env = os.environ.get("RUGBOT_OUT")
+    if env:
+        d = Path(env)
+        if not d.is_absolute():
+            d = REPO_ROOT / d
+    elif profile in (None, "paper"):
+        d = REPO_ROOT / "figures"
+    else:
+        d = REPO_ROOT / "out" / profile
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path):
+    """Yield a temporary path beside ``path``; on success rename it into place, else delete it.
+
+    >>> with atomic_path("table.parquet") as tmp:
+    ...     df.to_parquet(tmp)
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+    return Path(path)
+
+
+def write_json(path: str | Path, obj) -> Path:
+    return write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")

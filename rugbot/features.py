@@ -1,0 +1,151 @@
+"""The 13-feature contract (paper Table 1, §3.4) and the frame table every data path writes.
+
+Both domains produce the same 13 columns in the same order. Seven of them (hook orientation,
+gripper and the five arm joints) are only populated in simulation and are zero in real clips.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rugbot.taxonomy import N_CLASSES
+
+
+@dataclass(frozen=True)
+class Feature:
+    name: str
+    group: str
+    description: str
+    sim_only: bool
+
+
+FEATURES: tuple[Feature, ...] = (
+    Feature("hook_x", "hook_pos", "hook tip x in the warp-frame box of the image, [0, 1]", False),
+    Feature("hook_y", "hook_pos", "hook tip y in the warp-frame box of the image, [0, 1]", False),
+    Feature("hook_vx", "hook_vel", "per-frame difference of hook_x", False),
+    Feature("hook_vy", "hook_vel", "per-frame difference of hook_y", False),
+    Feature("hook_dx", "hook_orient", "unit direction of the hook shaft in the image, x", True),
+    Feature("hook_dy", "hook_orient", "unit direction of the hook shaft in the image, y", True),
+    Feature("hook_engaged", "hook_engaged", "1 when the hook tip engages a warp thread, else 0", False),
+    Feature("gripper_open", "gripper", "gripper opening, 0 closed .. 1 open", True),
+    Feature("j0_shoulder_pan", "arm_joints", "SO-101 shoulder_pan (rad)", True),
+    Feature("j1_shoulder_lift", "arm_joints", "SO-101 shoulder_lift (rad)", True),
+    Feature("j2_elbow_flex", "arm_joints", "SO-101 elbow_flex (rad)", True),
+    Feature("j3_wrist_flex", "arm_joints", "SO-101 wrist_flex (rad)", True),
+    Feature("j4_wrist_roll", "arm_joints", "SO-101 wrist_roll (rad)", True),
+)
+N_FEATURES = len(FEATURES)
+FEATURE_NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)
+GROUPS: tuple[str, ...] = tuple(dict.fromkeys(f.group for f in FEATURES))
+SIM_ONLY_MASK = np.array([f.sim_only for f in FEATURES])
+
+# Table 1 rows: the paper lists the groups with their dimension and whether real clips have them.
+TABLE1_LABELS = {
+    "hook_pos": "Hook position (x, y)",
+    "hook_vel": "Hook velocity (v_x, v_y)",
+    "hook_orient": "Hook orientation (d_x, d_y)",
+    "hook_engaged": "Hook engaged",
+    "gripper": "Gripper open",
+    "arm_joints": "Arm joints (j0-j4)",
+}
+
+# Table 3 ablations: each zeroes these groups, in training and at test time.
+ABLATIONS: dict[str, tuple[str, ...]] = {
+    "full": (),
+    "no_hook_pos": ("hook_pos",),
+    "no_hook_orient": ("hook_orient",),
+    "no_hook_engaged": ("hook_engaged",),
+    "no_hook_vel": ("hook_vel",),
+    "no_hook_kin": ("hook_pos", "hook_vel", "hook_orient", "hook_engaged"),
+    "no_arm_joints": ("arm_joints",),
+}
+ABLATION_LABELS = {
+    "full": "Full baseline",
+    "no_hook_pos": "No hook pos.",
+    "no_hook_orient": "No hook orient.",
+    "no_hook_engaged": "No hook engag.",
+    "no_hook_vel": "No hook vel.",
+    "no_hook_kin": "No hook kin. (all)",
+    "no_arm_joints": "No arm joints",
+}
+
+
+def group_columns(*groups: str) -> list[int]:
+    """Column indices of the named feature groups, in contract order."""
+    unknown = set(groups) - set(GROUPS)
+    if unknown:
+        raise ValueError(f"unknown feature group(s) {sorted(unknown)} (allowed: {', '.join(GROUPS)})")
+    return [i for i, f in enumerate(FEATURES) if f.group in groups]
+
+
+def ablation_mask(name: str) -> np.ndarray:
+    """A float mask of length 13: 0 for the columns the ablation zeroes, 1 elsewhere."""
+    if name not in ABLATIONS:
+        raise ValueError(f"unknown ablation {name!r} (allowed: {', '.join(ABLATIONS)})")
+    m = np.ones(N_FEATURES, dtype=np.float32)
+    m[group_columns(*ABLATIONS[name])] = 0.0
+    return m
+
+
+# ---------------------------------------------------------------------------------------------
+# The frame table: one row per frame, the same for both domains (Parquet in the cache).
+# ---------------------------------------------------------------------------------------------
+DOMAINS = ("sim", "real")
+SPLITS = ("train", "val", "test")
+META_COLUMNS: tuple[str, ...] = ("domain", "source", "episode", "frame", "split", "label")
+FRAME_COLUMNS: tuple[str, ...] = META_COLUMNS + FEATURE_NAMES
+
+
+class FrameTableError(ValueError):
+    """A frame table that breaks the contract; ``str()`` names the table and the problem."""
+
+
+def validate_frame_table(df, name: str = "frame table") -> None:
+    """Refuse a table that breaks the contract, with one line naming the table and what is wrong.
+
+    Checks the columns, feature values (finite), labels (0..6), domains and splits, and that
+    frames are consecutive within each episode (so windows can be built as index views).
+    """
+    missing = [c for c in FRAME_COLUMNS if c not in df.columns]
+    if missing:
+        raise FrameTableError(f"{name}: missing column(s) {missing}; a frame table has {len(FRAME_COLUMNS)} columns: {', '.join(FRAME_COLUMNS)}")
+    if len(df) == 0:
+        raise FrameTableError(f"{name}: has no rows")
+    x = df[list(FEATURE_NAMES)].to_numpy(dtype=np.float64)
+    bad = ~np.isfinite(x)
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        row = df.iloc[r]
+        raise FrameTableError(
+            f"{name}: {int(bad.sum())} non-finite feature value(s), first in column {FEATURE_NAMES[c]} "
+            f"at episode {row['episode']!r} frame {int(row['frame'])}")
+    lab = df["label"].to_numpy()
+    out = (lab < 0) | (lab >= N_CLASSES)
+    if out.any():
+        row = df[out].iloc[0]
+        raise FrameTableError(f"{name}: label {row['label']} outside 0..{N_CLASSES - 1} at episode {row['episode']!r} frame {int(row['frame'])}")
+    for col, allowed in (("domain", DOMAINS), ("split", SPLITS)):
+        odd = sorted(set(df[col].unique()) - set(allowed))
+        if odd:
+            raise FrameTableError(f"{name}: unknown {col} value(s) {odd} (allowed: {', '.join(allowed)})")
+    keys = df["domain"].astype(str) + "/" + df["episode"].astype(str)
+    step = np.diff(df["frame"].to_numpy())
+    same = keys.to_numpy()[1:] == keys.to_numpy()[:-1]
+    if (same & (step != 1)).any():
+        i = int(np.argmax(same & (step != 1))) + 1
+        raise FrameTableError(f"{name}: frames not consecutive within episode {df['episode'].iloc[i]!r} at frame {int(df['frame'].iloc[i])} (sort by episode, frame)")
+
+
+def engaged(x: np.ndarray, y: np.ndarray, thread_x: np.ndarray, y_range: tuple[float, float], radius: float) -> np.ndarray:
+    """The engagement rule, shared by the simulator and the tracker (it reads only position).
+
+    The hook tip (x, y), normalised to the warp-frame box, engages a warp thread when it lies
+    within ``radius`` (normalised x) of any thread line and inside the threads' y extent.
+    Returns a float array of 0/1.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    d = np.abs(x[..., None] - np.asarray(thread_x)[None, :]).min(axis=-1)
+    inside = (y >= y_range[0]) & (y <= y_range[1])
+    return ((d <= radius) & inside & np.isfinite(x)).astype(np.float32)

@@ -1,0 +1,265 @@
+"""Typed, validated parameters: one YAML file per profile (``params/paper.yaml``, ``params/quick.yaml``).
+
+Every number of the paper's methods lives here and nowhere else. Loading refuses an unknown
+key, a wrong type or an out-of-range value with one line that names the file, the key path
+and what is allowed, e.g.::
+
+    params/quick.yaml: train.epochs: must be >= 1 (got 0)
+
+Each section is its own pydantic model; sections are owned by the part of ``rugbot`` that
+reads them (``sim`` by :mod:`rugbot.sim`, ``tracking`` by :mod:`rugbot.tracking`, ...).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from rugbot.features import ABLATIONS
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+PARAMS_DIR = REPO_ROOT / "params"
+PROFILES = ("paper", "quick")
+
+
+class ParamsError(ValueError):
+    """A params file that does not validate; ``str()`` is the one-line reason."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class WarpParams(_Section):
+    """The miniature warp (shared by the simulator, the surrogate scene and calibration files).
+
+    Defaults describe a small tabletop frame: 8 knot positions, each a pair of vertical warp
+    threads, lying flat under an overhead camera.
+    """
+
+    n_pairs: int = Field(8, ge=1, le=64, description="warp-thread pairs = knots per row")
+    pair_pitch_m: float = Field(0.028, gt=0, le=0.2, description="centre-to-centre distance of pairs")
+    thread_gap_m: float = Field(0.010, gt=0, le=0.1, description="distance of the two threads of a pair")
+    frame_width_m: float = Field(0.28, gt=0, le=2.0)
+    frame_height_m: float = Field(0.20, gt=0, le=2.0)
+    knot_row_y: float = Field(0.55, ge=0, le=1, description="knot row, as a fraction of frame height")
+    engage_radius: float = Field(0.012, gt=0, le=0.5,
+                                 description="hook tip within this normalised x-distance of a thread counts as engaged")
+    engage_band: float = Field(0.15, gt=0, le=1,
+                               description="... and within this normalised y-distance of the knot row")
+
+    @model_validator(mode="after")
+    def _fits(self):
+        span = (self.n_pairs - 1) * self.pair_pitch_m + self.thread_gap_m
+        if span >= self.frame_width_m:
+            raise ValueError(f"n_pairs * pair_pitch_m ({span:.3f} m) must fit inside frame_width_m ({self.frame_width_m} m)")
+        return self
+
+
+class SimParams(_Section):
+    """Scripted SO-101 episodes (paper §3.3)."""
+
+    episodes: int = Field(299, ge=1, le=100_000)
+    knots_per_episode: int = Field(4, ge=1, le=64, description="full knot cycles tied per episode")
+    fps: int = Field(20, ge=1, le=240, description="recording rate")
+    timestep: float = Field(0.002, gt=0, le=0.02, description="physics step (s)")
+    joint_noise_rad: float = Field(0.04, ge=0, le=1.0, description="per-episode noise on waypoints")
+    feature_noise: float = Field(0.003, ge=0, le=1.0, description="Gaussian noise added to features at recording")
+    workers: int = Field(2, ge=1, le=256, description="processes generating episodes")
+    render_width: int = Field(640, ge=32, le=4096)
+    render_height: int = Field(480, ge=32, le=4096)
+
+
+class SplitParams(_Section):
+    train: int = Field(35, ge=1)
+    val: int = Field(5, ge=1)
+    test: int = Field(10, ge=1)
+
+
+class RecordingsParams(_Section):
+    """Overhead clips: a user's own recordings, or the surrogate demonstrator (paper §3.2)."""
+
+    clips_dir: str | None = Field(None, description="folder of recorded clips; null = render the surrogate")
+    calibration: str | None = Field(None, description="warp calibration file for recorded clips")
+    n_clips: int = Field(50, ge=3, le=10_000)
+    split: SplitParams = SplitParams()
+    fps: int = Field(20, ge=1, le=240)
+    frames_per_clip: int = Field(335, ge=20, le=100_000)
+    width: int = Field(320, ge=64, le=4096)
+    height: int = Field(240, ge=64, le=4096)
+
+    @model_validator(mode="after")
+    def _split_adds_up(self):
+        s = self.split
+        if s.train + s.val + s.test != self.n_clips:
+            raise ValueError(f"split.train + split.val + split.test ({s.train}+{s.val}+{s.test}) must equal n_clips ({self.n_clips})")
+        return self
+
+
+ARUCO_DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50", "DICT_ARUCO_ORIGINAL")
+
+
+class TrackingParams(_Section):
+    """Hook tracker (paper §3.2): ArUco fins, orange-tape fallback, gap filling."""
+
+    aruco_dictionary: Literal[ARUCO_DICTIONARIES] = "DICT_4X4_50"
+    marker_ids: tuple[int, int, int] = (0, 1, 2)
+    tape_hsv_low: tuple[int, int, int] = (5, 120, 110)
+    tape_hsv_high: tuple[int, int, int] = (22, 255, 255)
+    max_gap: int = Field(5, ge=0, le=100, description="interpolate gaps of at most this many frames")
+    coverage_threshold: float = Field(0.80, ge=0, le=1, description="clips below this coverage are excluded")
+    orientation_from_aruco: bool = Field(False, description="fill hook orientation from the ArUco pose (not in the paper)")
+
+
+class WindowParams(_Section):
+    width: int = Field(11, ge=1, le=201, description="W = 2k+1 frames centred on the labelled frame")
+
+    @field_validator("width")
+    @classmethod
+    def _odd(cls, v):
+        if v % 2 != 1:
+            raise ValueError(f"must be odd (W = 2k+1), got {v}")
+        return v
+
+
+class TrainParams(_Section):
+    """Neural training (paper §2.4): Adam 1e-3, batch 512, 12 epochs, weighted cross-entropy."""
+
+    batch_size: int = Field(512, ge=1, le=1_000_000)
+    lr: float = Field(1e-3, gt=0, le=1)
+    epochs: int = Field(12, ge=1, le=10_000)
+    seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1)
+    precision: Literal["fp32", "bf16"] = Field("fp32", description="bf16 autocast is a named speed option, not the paper's")
+    center_token_only: bool = Field(False, description="Transformer: compute only the centre token in the last layer")
+    max_train_windows: int | None = Field(None, ge=1, description="subsample training windows (quick profile only)")
+    bootstrap: int = Field(1000, ge=0, le=100_000, description="bootstrap resamples over test clips for the 95% interval")
+
+
+class LSTMParams(_Section):
+    hidden: int = Field(192, ge=1)
+    layers: int = Field(2, ge=1)
+
+
+class Conv1DParams(_Section):
+    channels: tuple[int, int] = (64, 128)
+    kernel: int = Field(3, ge=1)
+
+
+class TransformerParams(_Section):
+    d_model: int = Field(128, ge=1)
+    layers: int = Field(2, ge=1)
+    heads: int = Field(4, ge=1)
+    ff: int = Field(256, ge=1)
+
+    @model_validator(mode="after")
+    def _heads_divide(self):
+        if self.d_model % self.heads:
+            raise ValueError(f"d_model ({self.d_model}) must be divisible by heads ({self.heads})")
+        return self
+
+
+class ModelParams(_Section):
+    lstm: LSTMParams = LSTMParams()
+    conv1d: Conv1DParams = Conv1DParams()
+    transformer: TransformerParams = TransformerParams()
+
+
+MODELS = ("logreg_frame", "logreg_window", "lstm", "conv1d", "transformer")
+REGIMES = ("mixed", "real_only", "synthetic_only")
+
+
+class ExperimentParams(_Section):
+    models: tuple[Literal[MODELS], ...] = MODELS
+    regimes: tuple[Literal[REGIMES], ...] = REGIMES
+    ablations: tuple[Literal[tuple(ABLATIONS)], ...] = tuple(ABLATIONS)
+    executor: Literal["local", "dask"] = "local"
+    dask_address: str | None = Field(None, description="scheduler address of an existing Dask cluster")
+    workers: int = Field(2, ge=1, le=256, description="local executor: independent runs in parallel")
+
+
+class VisionParams(_Section):
+    siglip_dir: str = Field("weights/siglip-base-patch16-224", description="local directory of google/siglip-base-patch16-224")
+    smolvlm_dir: str = Field("weights/SmolVLM2-256M-Video-Instruct", description="local directory of SmolVLM2-256M-Video-Instruct")
+    probe_frames: int = Field(3500, ge=10, description="labelled real frames for the SigLIP probes")
+    fusion_frames: int = Field(3750, ge=10, description="labelled real frames for fusion")
+    smolvlm_frames: int = Field(64, ge=1, description="frames of the zero-shot smoke test")
+    batch_size: int = Field(32, ge=1)
+
+
+class Params(_Section):
+    profile: str = Field(description="name of the profile this file describes")
+    seed: int = Field(0, ge=0, description="master seed for data generation")
+    warp: WarpParams = WarpParams()
+    sim: SimParams = SimParams()
+    recordings: RecordingsParams = RecordingsParams()
+    tracking: TrackingParams = TrackingParams()
+    windows: WindowParams = WindowParams()
+    train: TrainParams = TrainParams()
+    models: ModelParams = ModelParams()
+    experiments: ExperimentParams = ExperimentParams()
+    vision: VisionParams = VisionParams()
+
+    def hash(self) -> str:
+        """Stable hash of every value (used in the run record)."""
+        return stable_hash(self.model_dump(mode="json"))
+
+    def section_hash(self, *names: str) -> str:
+        """Stable hash of just the named sections: caches key on exactly what they depend on."""
+        return stable_hash({n: getattr(self, n).model_dump(mode="json") for n in names})
+
+
+def stable_hash(obj, n: int = 16) -> str:
+    """A short hash of a JSON-serialisable object that does not depend on dict order."""
+    blob = json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:n]
+
+
+def _one_line(path: str, err: ValidationError) -> str:
+    e = err.errors()[0]
+    loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    msg = e["msg"].removeprefix("Value error, ")
+    if e["type"] == "extra_forbidden":
+        parent = e["loc"][:-1]
+        model = Params
+        for p in parent:
+            f = model.model_fields.get(str(p))
+            model = f.annotation if f is not None and isinstance(f.annotation, type) else None
+            if model is None:
+                break
+        allowed = ", ".join(model.model_fields) if model is not None else "see rugbot/params.py"
+        msg = f"unknown key (allowed: {allowed})"
+    elif e["type"] == "missing":
+        msg = "required key is missing"
+    else:
+        got = e.get("input")
+        if not isinstance(got, (dict, list)):
+            msg = f"{msg} (got {got!r})"
+    extra = f" ({len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    return f"{path}: {loc}: {msg}{extra}"
+
+
+def load(path_or_profile: str | Path) -> Params:
+    """Load and validate a params file, or a profile name (``"paper"``, ``"quick"``)."""
+    p = Path(path_or_profile)
+    if str(path_or_profile) in PROFILES:
+        p = PARAMS_DIR / f"{path_or_profile}.yaml"
+    name = str(path_or_profile)
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise ParamsError(f"{name}: no such params file (profiles: {', '.join(PROFILES)})") from None
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark else ""
+        raise ParamsError(f"{name}:{where}: not valid YAML ({getattr(e, 'problem', e)})") from None
+    if not isinstance(raw, dict):
+        raise ParamsError(f"{name}: (top level): must be a mapping of sections")
+    try:
+        # JSON mode + strict: "12" is not an int and "yes" is not a bool, but YAML lists are tuples.
+        return Params.model_validate_json(json.dumps(raw, default=str), strict=True)
+    except ValidationError as e:
+        raise ParamsError(_one_line(name, e)) from None
