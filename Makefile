@@ -7,11 +7,10 @@ PYTHON ?= python3.11
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.rugbot-installed
-QUICK_OUT ?= out/quick
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup paper quick test lock clean-quick
+.PHONY: setup osmesa paper quick test lock
 
 setup: $(STAMP) osmesa
 
@@ -31,10 +30,11 @@ osmesa:
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libosmesa6 >/dev/null; }
 
 paper: setup
-	RUGBOT_OUT=figures $(VENV)/bin/papermill notebooks/00_paper.ipynb notebooks/executed/00_paper.ipynb -p profile paper
+	$(VENV)/bin/papermill notebooks/00_paper.ipynb notebooks/executed/00_paper.ipynb -p profile paper
 
 quick: setup
-	RUGBOT_OUT=$(QUICK_OUT) $(VENV)/bin/papermill notebooks/00_paper.ipynb $(QUICK_OUT)/executed/00_paper.ipynb -p profile quick
+	@mkdir -p out/quick/executed
+	$(VENV)/bin/papermill notebooks/00_paper.ipynb out/quick/executed/00_paper.ipynb -p profile quick
 
 test: setup
 	$(PY) -m pytest -q tests

@@ -1,7 +1,13 @@
 """The 13-feature contract (paper Table 1, §3.4) and the frame table every data path writes.
 
-Both domains produce the same 13 columns in the same order. Seven of them (hook orientation,
-gripper and the five arm joints) are only populated in simulation and are zero in real clips.
+Both domains produce the same 13 columns in the same order.
+
+The paper counts the sim-only channels two ways. §3.4: "hook orientation (d_x, d_y) and all five
+arm joint angles are sim-only (zeroed in real clips), so seven of thirteen dimensions are
+unavailable" -- that is ``SIM_ONLY_MASK`` (7 dims). Table 1 also marks *gripper open* with the
+dagger "zero in real clips"; a hand-held hook has no gripper, so real rows carry 0 there too --
+``REAL_ZERO_MASK`` (8 dims) is what the real-domain path writes. Both are kept so the
+discrepancy stays visible instead of being silently resolved.
 """
 from __future__ import annotations
 
@@ -17,28 +23,30 @@ class Feature:
     name: str
     group: str
     description: str
-    sim_only: bool
+    sim_only: bool           # §3.4's count of channels unavailable in real clips
+    zero_in_real: bool       # Table 1's dagger: written as 0 by the real-domain path
 
 
 FEATURES: tuple[Feature, ...] = (
-    Feature("hook_x", "hook_pos", "hook tip x in the warp-frame box of the image, [0, 1]", False),
-    Feature("hook_y", "hook_pos", "hook tip y in the warp-frame box of the image, [0, 1]", False),
-    Feature("hook_vx", "hook_vel", "per-frame difference of hook_x", False),
-    Feature("hook_vy", "hook_vel", "per-frame difference of hook_y", False),
-    Feature("hook_dx", "hook_orient", "unit direction of the hook shaft in the image, x", True),
-    Feature("hook_dy", "hook_orient", "unit direction of the hook shaft in the image, y", True),
-    Feature("hook_engaged", "hook_engaged", "1 when the hook tip engages a warp thread, else 0", False),
-    Feature("gripper_open", "gripper", "gripper opening, 0 closed .. 1 open", True),
-    Feature("j0_shoulder_pan", "arm_joints", "SO-101 shoulder_pan (rad)", True),
-    Feature("j1_shoulder_lift", "arm_joints", "SO-101 shoulder_lift (rad)", True),
-    Feature("j2_elbow_flex", "arm_joints", "SO-101 elbow_flex (rad)", True),
-    Feature("j3_wrist_flex", "arm_joints", "SO-101 wrist_flex (rad)", True),
-    Feature("j4_wrist_roll", "arm_joints", "SO-101 wrist_roll (rad)", True),
+    Feature("hook_x", "hook_pos", "hook tip x in the warp-frame box of the image, [0, 1]", False, False),
+    Feature("hook_y", "hook_pos", "hook tip y in the warp-frame box of the image, [0, 1]", False, False),
+    Feature("hook_vx", "hook_vel", "per-frame difference of hook_x", False, False),
+    Feature("hook_vy", "hook_vel", "per-frame difference of hook_y", False, False),
+    Feature("hook_dx", "hook_orient", "unit direction of the hook shaft in the image, x", True, True),
+    Feature("hook_dy", "hook_orient", "unit direction of the hook shaft in the image, y", True, True),
+    Feature("hook_engaged", "hook_engaged", "1 when the hook tip engages a warp thread, else 0", False, False),
+    Feature("gripper_open", "gripper", "gripper opening, 0 closed .. 1 open", False, True),
+    Feature("j0_shoulder_pan", "arm_joints", "SO-101 shoulder_pan (rad)", True, True),
+    Feature("j1_shoulder_lift", "arm_joints", "SO-101 shoulder_lift (rad)", True, True),
+    Feature("j2_elbow_flex", "arm_joints", "SO-101 elbow_flex (rad)", True, True),
+    Feature("j3_wrist_flex", "arm_joints", "SO-101 wrist_flex (rad)", True, True),
+    Feature("j4_wrist_roll", "arm_joints", "SO-101 wrist_roll (rad)", True, True),
 )
 N_FEATURES = len(FEATURES)
 FEATURE_NAMES: tuple[str, ...] = tuple(f.name for f in FEATURES)
 GROUPS: tuple[str, ...] = tuple(dict.fromkeys(f.group for f in FEATURES))
-SIM_ONLY_MASK = np.array([f.sim_only for f in FEATURES])
+SIM_ONLY_MASK = np.array([f.sim_only for f in FEATURES])       # 7 dims (§3.4)
+REAL_ZERO_MASK = np.array([f.zero_in_real for f in FEATURES])  # 8 dims (Table 1)
 
 # Table 1 rows: the paper lists the groups with their dimension and whether real clips have them.
 TABLE1_LABELS = {
@@ -149,3 +157,21 @@ def engaged(x: np.ndarray, y: np.ndarray, thread_x: np.ndarray, y_range: tuple[f
     d = np.abs(x[..., None] - np.asarray(thread_x)[None, :]).min(axis=-1)
     inside = (y >= y_range[0]) & (y <= y_range[1])
     return ((d <= radius) & inside & np.isfinite(x)).astype(np.float32)
+
+
+def table1():
+    """Paper Table 1 as a DataFrame: one row per feature group, with dims, columns and real-clip availability."""
+    import pandas as pd
+
+    rows = []
+    for g in GROUPS:
+        cols = [f for f in FEATURES if f.group == g]
+        rows.append({
+            "Feature": TABLE1_LABELS[g],
+            "Group": g,
+            "Dim": len(cols),
+            "Real?": ("no (sim-only, zero in real clips)" if cols[0].sim_only
+                      else "no (zero in real clips, Table 1)" if cols[0].zero_in_real else "yes"),
+            "Columns": ", ".join(f.name for f in cols),
+        })
+    return pd.DataFrame(rows)

@@ -137,6 +137,15 @@ class TrainParams(_Section):
     center_token_only: bool = Field(False, description="Transformer: compute only the centre token in the last layer")
     max_train_windows: int | None = Field(None, ge=1, description="subsample training windows (quick profile only)")
     bootstrap: int = Field(1000, ge=0, le=100_000, description="bootstrap resamples over test clips for the 95% interval")
+    threads: int | None = Field(None, ge=1, le=1024, description="torch threads for one run; null = all cores")
+    eval_batch_size: int = Field(8192, ge=1, le=1_000_000, description="windows per forward pass at evaluation (no effect on results)")
+
+
+class LogRegParams(_Section):
+    """scikit-learn LogisticRegression behind a StandardScaler, class_weight='balanced' (paper §2.4)."""
+
+    C: float = Field(1.0, gt=0, le=1e6, description="inverse regularisation strength (scikit-learn default)")
+    max_iter: int = Field(300, ge=1, le=100_000, description="lbfgs iterations")
 
 
 class LSTMParams(_Section):
@@ -154,6 +163,9 @@ class TransformerParams(_Section):
     layers: int = Field(2, ge=1)
     heads: int = Field(4, ge=1)
     ff: int = Field(256, ge=1)
+    dropout: float = Field(0.1, ge=0, lt=1, description="encoder dropout (PyTorch nn.TransformerEncoderLayer default; the paper names none)")
+    positional: Literal["sinusoidal", "none"] = Field(
+        "sinusoidal", description="position encoding added after the embedding (Vaswani et al. 2017: sinusoidal)")
 
     @model_validator(mode="after")
     def _heads_divide(self):
@@ -163,6 +175,7 @@ class TransformerParams(_Section):
 
 
 class ModelParams(_Section):
+    logreg: LogRegParams = LogRegParams()
     lstm: LSTMParams = LSTMParams()
     conv1d: Conv1DParams = Conv1DParams()
     transformer: TransformerParams = TransformerParams()
@@ -236,7 +249,7 @@ def _one_line(path: str, err: ValidationError) -> str:
         msg = "required key is missing"
     else:
         got = e.get("input")
-        if not isinstance(got, (dict, list)):
+        if not isinstance(got, (dict, list)) and "got" not in msg:
             msg = f"{msg} (got {got!r})"
     extra = f" ({len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
     return f"{path}: {loc}: {msg}{extra}"

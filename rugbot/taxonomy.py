@@ -84,3 +84,41 @@ def row_sequence(n_knots: int) -> list[SubAction]:
         seq += KNOT_CYCLE
         seq.append(SubAction.ADVANCE if i < n_knots - 1 else SubAction.RESET)
     return seq
+
+
+def draw_fsm(ax=None):
+    """Draw the cyclic FSM of Figure 3 on a matplotlib axis (created when not given); return the figure."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.patches import Circle, FancyArrowPatch
+
+    if ax is None:
+        _, ax = plt.subplots(figsize=(7.5, 6.2))
+    # Knot cycle on a circle, clockwise from the top; ADVANCE and RESET on the return path.
+    order = [SubAction.GRASP, SubAction.LOOP_R, SubAction.LOOP_L, SubAction.PULL, SubAction.BEAT,
+             SubAction.RESET, SubAction.ADVANCE]
+    ang = np.pi / 2 - 2 * np.pi * np.arange(len(order)) / len(order)
+    pos = {s: (np.cos(a), np.sin(a)) for s, a in zip(order, ang)}
+    pos[SubAction.ADVANCE] = (-0.35, 0.05)   # inner shortcut: next knot in the same row
+    pos[SubAction.RESET] = (-0.95, -0.45)    # outer path: end of row, back to rest
+    r = 0.2
+    for s, (x, y) in pos.items():
+        c = CLASSES[s]
+        ax.add_patch(Circle((x, y), r, facecolor=c.colour, edgecolor="black", lw=1.2, alpha=0.9, zorder=3))
+        ax.text(x, y + 0.03, c.abbrev, ha="center", va="center", fontsize=14, weight="bold", color="white", zorder=4)
+        ax.text(x, y - 0.08, c.name, ha="center", va="center", fontsize=7, color="white", zorder=4)
+    for a, nexts in TRANSITIONS.items():
+        for b in nexts:
+            p0, p1 = np.array(pos[a]), np.array(pos[b])
+            u = (p1 - p0) / np.linalg.norm(p1 - p0)
+            ax.add_patch(FancyArrowPatch(tuple(p0 + 1.05 * r * u), tuple(p1 - 1.1 * r * u), arrowstyle="-|>",
+                                         mutation_scale=18, lw=1.6, connectionstyle="arc3,rad=-0.15",
+                                         shrinkA=0, shrinkB=0, color="#333333", zorder=5))
+    ax.annotate("next knot", xy=(-0.18, -0.28), ha="left", fontsize=8, style="italic", color="#555555")
+    ax.annotate("end of row", xy=(-0.95, -0.75), ha="center", fontsize=8, style="italic", color="#555555")
+    ax.set_xlim(-1.35, 1.35)
+    ax.set_ylim(-1.3, 1.3)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    ax.set_title("Turkish knot cycle FSM (Figure 3)")
+    return ax.figure

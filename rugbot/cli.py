@@ -1,0 +1,59 @@
+"""The ``rugbot`` command line.
+
+    rugbot params check FILE                      exit 0 when valid, 2 with a one-line reason
+    rugbot track VIDEO --calib FILE --out OUT.parquet [--params FILE]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _params_check(args) -> int:
+    from rugbot import params
+
+    try:
+        p = params.load(args.file)
+    except params.ParamsError as e:
+        print(e, file=sys.stderr)
+        return 2
+    print(f"{args.file}: ok (profile {p.profile}, params hash {p.hash()})")
+    return 0
+
+
+def _track(args) -> int:
+    from rugbot import params, tracking
+
+    try:
+        p = params.load(args.params)
+        df = tracking.track_video(args.video, args.calib, args.out, tracking_params=p.tracking)
+    except (params.ParamsError, ValueError, OSError) as e:
+        print(f"rugbot track: {e}", file=sys.stderr)
+        return 2
+    print(f"{args.video}: {len(df)} frames tracked -> {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="rugbot", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    pp = sub.add_parser("params", help="params files")
+    psub = pp.add_subparsers(dest="action", required=True)
+    pc = psub.add_parser("check", help="validate a params file")
+    pc.add_argument("file")
+    pc.set_defaults(func=_params_check)
+
+    tr = sub.add_parser("track", help="track the hook in one overhead video")
+    tr.add_argument("video")
+    tr.add_argument("--calib", required=True, help="warp calibration file of the setup")
+    tr.add_argument("--out", required=True, help="output Parquet of per-frame hook positions and features")
+    tr.add_argument("--params", default="paper", help="params file or profile for the tracker settings (default: paper)")
+    tr.set_defaults(func=_track)
+
+    args = ap.parse_args(argv)
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,83 @@
+import subprocess
+import sys
+
+import pytest
+
+from rugbot import params
+from rugbot.params import ParamsError
+
+
+@pytest.mark.parametrize("profile", params.PROFILES)
+def test_profiles_load(profile):
+    p = params.load(profile)
+    assert p.profile == profile
+    assert p.hash() == params.load(profile).hash()
+
+
+def test_paper_numbers():
+    p = params.load("paper")
+    assert p.sim.episodes == 299
+    assert (p.recordings.n_clips, p.recordings.split.train, p.recordings.split.val, p.recordings.split.test) == (50, 35, 5, 10)
+    assert p.windows.width == 11
+    assert (p.train.batch_size, p.train.lr, p.train.epochs, p.train.seeds) == (512, 1e-3, 12, (0, 1, 2))
+    assert (p.sim.joint_noise_rad, p.sim.feature_noise) == (0.04, 0.003)
+    assert (p.tracking.coverage_threshold, p.tracking.max_gap, p.recordings.fps, p.sim.fps) == (0.80, 5, 20, 20)
+    assert (p.models.lstm.hidden, p.models.lstm.layers) == (192, 2)
+    assert (p.models.transformer.d_model, p.models.transformer.heads, p.models.transformer.ff) == (128, 4, 256)
+
+
+def test_quick_has_the_same_keys_as_paper():
+    def keys(d, prefix=""):
+        for k, v in d.items():
+            yield prefix + k
+            if isinstance(v, dict):
+                yield from keys(v, prefix + k + ".")
+    import yaml
+    paper = yaml.safe_load((params.PARAMS_DIR / "paper.yaml").read_text())
+    quick = yaml.safe_load((params.PARAMS_DIR / "quick.yaml").read_text())
+    assert set(keys(paper)) == set(keys(quick))
+
+
+BAD = [
+    ("train:\n  epochs: 0\n", "train.epochs", "greater than or equal to 1"),
+    ("train:\n  epoch: 3\n", "train.epoch", "unknown key (allowed: batch_size"),
+    ("train:\n  epochs: \"3\"\n", "train.epochs", "valid integer"),
+    ("train:\n  lr: -1\n", "train.lr", "greater than 0"),
+    ("windows:\n  width: 10\n", "windows.width", "must be odd"),
+    ("experiments:\n  models: [tranformer]\n", "experiments.models.0", "'transformer'"),
+    ("recordings:\n  split: {train: 3, val: 1, tst: 2}\n", "recordings.split.tst", "unknown key (allowed: train, val, test)"),
+    ("recordings:\n  n_clips: 7\n", "recordings", "must equal n_clips"),
+    ("tracking:\n  coverage_threshold: 1.5\n", "tracking.coverage_threshold", "less than or equal to 1"),
+    ("train:\n  center_token_only: maybe\n", "train.center_token_only", "valid boolean"),
+    ("models:\n  transformer: {d_model: 130}\n", "models.transformer", "divisible by heads"),
+    ("simm: {}\n", "simm", "unknown key (allowed: profile, seed, warp, sim"),
+    ("train: [1\n", "line", "not valid YAML"),
+]
+
+
+@pytest.mark.parametrize("body,key,why", BAD)
+def test_bad_values_are_refused_with_one_line(tmp_path, body, key, why):
+    f = tmp_path / "bad.yaml"
+    f.write_text("profile: test\n" + body)
+    with pytest.raises(ParamsError) as e:
+        params.load(f)
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert msg.startswith(f"{f}: {key}")
+    assert why in msg
+
+
+def test_missing_file():
+    with pytest.raises(ParamsError, match="no such params file"):
+        params.load("/nonexistent/params.yaml")
+
+
+def test_cli_check(tmp_path):
+    ok = subprocess.run([sys.executable, "-m", "rugbot.cli", "params", "check", str(params.PARAMS_DIR / "quick.yaml")],
+                        capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("profile: x\ntrain:\n  epochs: 0\n")
+    r = subprocess.run([sys.executable, "-m", "rugbot.cli", "params", "check", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "train.epochs" in r.stderr
