@@ -25,23 +25,35 @@ sim:                        # §3.3
   render_height: 480
 
 recordings:                 # §3.2
-  clips_dir: null           # null: render the surrogate demonstrator
-  calibration: null
+  clips_dir: null           # null: render the surrogate demonstrator; else a folder of mp4/avi + <clip>.labels.csv
+  calibration: null         # null: <clips_dir>/calibration.json
   n_clips: 50
   split: {train: 35, val: 5, test: 10}
+  train_files: null         # null: split by file name order (first train, next val, last test)
+  val_files: null
+  test_files: null
   fps: 20
-  frames_per_clip: 335
-  width: 320
-  height: 240
+  frames_per_clip: 335     # surrogate: a clip holds as many whole knots as fit
+  width: 640                # 640x480: the 18 mm markers get ~29 px (at 320x240 ~14 px, too few when tilted)
+  height: 480
+  surrogate:                # the demonstrator's behaviour; reasons in rugbot/params.py and surrogate.py
+    workers: 2
+    tempo_sigma: 0.12
+    hesitation_prob: 0.15
+    redo_loop_prob: 0.06
+    finger_occlusion_rate_hz: 0.25
+    annotator_jitter_frames: 2
 
 tracking:                   # §3.2
   aruco_dictionary: DICT_4X4_50
   marker_ids: [0, 1, 2]
   tape_hsv_low: [5, 120, 110]
   tape_hsv_high: [22, 255, 255]
+  tape_min_area_px: 12
   max_gap: 5
   coverage_threshold: 0.80
   orientation_from_aruco: false
+  workers: 2
 
 windows:                    # §2.1, §3.4
   width: 11
@@ -54,12 +66,15 @@ train:                      # §2.4
   precision: fp32
   center_token_only: false
   max_train_windows: null
+  threads: null              # null = all cores for one run
+  eval_batch_size: 8192
   bootstrap: 1000
 
 models:                     # §2.4
+  logreg: {C: 1.0, max_iter: 300}
   lstm: {hidden: 192, layers: 2}
   conv1d: {channels: [64, 128], kernel: 3}
-  transformer: {d_model: 128, layers: 2, heads: 4, ff: 256}
+  transformer: {d_model: 128, layers: 2, heads: 4, ff: 256, dropout: 0.1, positional: sinusoidal}
 
 experiments:                # §2.6-2.8
   models: [logreg_frame, logreg_window, lstm, conv1d, transformer]
@@ -74,5 +89,14 @@ vision:                     # §2.5
   smolvlm_dir: weights/SmolVLM2-256M-Video-Instruct
   probe_frames: 3500
   fusion_frames: 3750
-  smolvlm_frames: 64
-  batch_size: 32
+  eval_test: true           # also score on test-clip frames (marked 'test'); the paper reports validation (*)
+  smolvlm_frames: 64        # paper: a 64-frame smoke test
+  smolvlm_split: val
+  smolvlm_max_new_tokens: 12
+  batch_size: 32             # frames per SigLIP forward pass
+  probe_C: 1.0               # scikit-learn default
+  probe_max_iter: 1000
+  mlp_hidden: [256]          # two-layer MLP head: 768 -> 256 -> 7
+  mlp_max_iter: 300
+  balanced: true             # class-balanced heads, as the kinematic models (§2.1)
+  hog_size: [128, 96]        # offline appearance baseline: HOG on 128x96 grey frames

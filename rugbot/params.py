@@ -80,23 +80,49 @@ class SplitParams(_Section):
     test: int = Field(10, ge=1)
 
 
+class SurrogateParams(_Section):
+    """The surrogate demonstrator's human behaviour (rugbot.recordings.surrogate; geometry is documented there).
+
+    Each value is set from the physical task, never tuned toward the paper's result numbers.
+    """
+
+    workers: int = Field(2, ge=1, le=256, description="processes rendering and tracking clips")
+    tempo_sigma: float = Field(0.12, ge=0, le=2, description="lognormal sd of a per-clip tempo factor (a person is quicker or slower on a given day)")
+    hesitation_prob: float = Field(0.15, ge=0, le=1, description="chance a sub-action pauses at a via point (a person checks the yarn)")
+    redo_loop_prob: float = Field(0.06, ge=0, le=1, description="chance a loop misses the thread and is tied again (the label then repeats)")
+    finger_occlusion_rate_hz: float = Field(0.25, gt=0, le=20, description="rate at which the index finger shifts over the fins (grip adjustments)")
+    annotator_jitter_frames: int = Field(2, ge=0, le=50, description="max frames a human annotator's boundary differs from the true one")
+
+
 class RecordingsParams(_Section):
     """Overhead clips: a user's own recordings, or the surrogate demonstrator (paper §3.2)."""
 
-    clips_dir: str | None = Field(None, description="folder of recorded clips; null = render the surrogate")
-    calibration: str | None = Field(None, description="warp calibration file for recorded clips")
+    clips_dir: str | None = Field(None, description="folder of recorded clips (mp4/avi + <clip>.labels.csv); null = render the surrogate")
+    calibration: str | None = Field(None, description="warp calibration file for recorded clips (default: <clips_dir>/calibration.json)")
     n_clips: int = Field(50, ge=3, le=10_000)
     split: SplitParams = SplitParams()
+    train_files: tuple[str, ...] | None = Field(None, description="clip file stems of the training split; null = the first split.train stems in name order")
+    val_files: tuple[str, ...] | None = Field(None, description="validation clip stems; null = the next split.val stems")
+    test_files: tuple[str, ...] | None = Field(None, description="test clip stems; null = the last split.test stems")
     fps: int = Field(20, ge=1, le=240)
-    frames_per_clip: int = Field(335, ge=20, le=100_000)
-    width: int = Field(320, ge=64, le=4096)
-    height: int = Field(240, ge=64, le=4096)
+    frames_per_clip: int = Field(335, ge=20, le=100_000, description="surrogate: target clip length (the clip holds as many whole knots as fit)")
+    width: int = Field(640, ge=64, le=4096, description="surrogate render width; 640 px gives the 18 mm markers ~29 px, 320 px only ~14 px (too few to decode when tilted)")
+    height: int = Field(480, ge=64, le=4096)
+    surrogate: SurrogateParams = SurrogateParams()
 
     @model_validator(mode="after")
     def _split_adds_up(self):
         s = self.split
         if s.train + s.val + s.test != self.n_clips:
             raise ValueError(f"split.train + split.val + split.test ({s.train}+{s.val}+{s.test}) must equal n_clips ({self.n_clips})")
+        lists = [self.train_files, self.val_files, self.test_files]
+        if any(x is not None for x in lists):
+            if any(x is None for x in lists):
+                raise ValueError("train_files, val_files and test_files must be given together (or all null)")
+            seen = [f for x in lists for f in x]
+            dup = sorted({f for f in seen if seen.count(f) > 1})
+            if dup:
+                raise ValueError(f"clip(s) {dup} listed in more than one split")
         return self
 
 
@@ -107,12 +133,23 @@ class TrackingParams(_Section):
     """Hook tracker (paper §3.2): ArUco fins, orange-tape fallback, gap filling."""
 
     aruco_dictionary: Literal[ARUCO_DICTIONARIES] = "DICT_4X4_50"
-    marker_ids: tuple[int, int, int] = (0, 1, 2)
-    tape_hsv_low: tuple[int, int, int] = (5, 120, 110)
-    tape_hsv_high: tuple[int, int, int] = (22, 255, 255)
+    marker_ids: tuple[int, int, int] = Field((0, 1, 2), description="ids printed on the three fins")
+    tape_hsv_low: tuple[int, int, int] = Field((5, 120, 110), description="OpenCV HSV lower bound of the orange tape (H 0-179)")
+    tape_hsv_high: tuple[int, int, int] = Field((22, 255, 255), description="OpenCV HSV upper bound of the orange tape")
+    tape_min_area_px: int = Field(12, ge=1, le=100_000, description="smallest tape blob accepted (pixels); smaller blobs are noise")
     max_gap: int = Field(5, ge=0, le=100, description="interpolate gaps of at most this many frames")
     coverage_threshold: float = Field(0.80, ge=0, le=1, description="clips below this coverage are excluded")
     orientation_from_aruco: bool = Field(False, description="fill hook orientation from the ArUco pose (not in the paper)")
+    workers: int = Field(2, ge=1, le=256, description="processes tracking recorded clips")
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        if len(set(self.marker_ids)) != 3:
+            raise ValueError(f"marker_ids must be three different ids (got {list(self.marker_ids)})")
+        for lo, hi, name in zip(self.tape_hsv_low, self.tape_hsv_high, "HSV"):
+            if not (0 <= lo <= hi <= (179 if name == "H" else 255)):
+                raise ValueError(f"tape_hsv_low/high {name}: need 0 <= low <= high <= {179 if name == 'H' else 255} (got {lo}, {hi})")
+        return self
 
 
 class WindowParams(_Section):
@@ -195,12 +232,45 @@ class ExperimentParams(_Section):
 
 
 class VisionParams(_Section):
-    siglip_dir: str = Field("weights/siglip-base-patch16-224", description="local directory of google/siglip-base-patch16-224")
-    smolvlm_dir: str = Field("weights/SmolVLM2-256M-Video-Instruct", description="local directory of SmolVLM2-256M-Video-Instruct")
-    probe_frames: int = Field(3500, ge=10, description="labelled real frames for the SigLIP probes")
-    fusion_frames: int = Field(3750, ge=10, description="labelled real frames for fusion")
-    smolvlm_frames: int = Field(64, ge=1, description="frames of the zero-shot smoke test")
-    batch_size: int = Field(32, ge=1)
+    """Vision baselines (paper §2.5, Table 2 Group C). Weights are local: nothing is downloaded.
+
+    Frames are sampled deterministically from the labelled real (or surrogate) frames: evenly
+    strided over the train+val clips in (clip, frame) order; the fusion sample extends the probe
+    sample (or is an evenly strided subset of it), so the two share their SigLIP embeddings.
+    """
+
+    siglip_dir: str = Field("weights/siglip-base-patch16-224",
+                            description="local directory of google/siglip-base-patch16-224 (relative to the repo root)")
+    smolvlm_dir: str = Field("weights/SmolVLM2-256M-Video-Instruct",
+                             description="local directory of HuggingFaceTB/SmolVLM2-256M-Video-Instruct (relative to the repo root)")
+    probe_frames: int = Field(3500, ge=10, le=1_000_000, description="labelled real train+val frames for the SigLIP probes and the appearance baseline (paper: ~3.5K)")
+    fusion_frames: int = Field(3750, ge=10, le=1_000_000, description="labelled real train+val frames for fusion (paper: ~3.75K)")
+    eval_test: bool = Field(True, description="also score every head on test-clip frames (strided at the same rate), marked 'test'")
+    smolvlm_frames: int = Field(64, ge=1, le=100_000, description="frames of the zero-shot smoke test (paper: 64)")
+    smolvlm_split: Literal["train", "val", "test"] = Field("val", description="clips the smoke-test frames are strided from")
+    smolvlm_max_new_tokens: int = Field(12, ge=1, le=512, description="greedy decoding budget for one answer (a label name is a few tokens)")
+    batch_size: int = Field(32, ge=1, le=4096, description="frames per SigLIP forward pass (no effect on results)")
+    probe_C: float = Field(1.0, gt=0, le=1e6, description="linear probe / fusion LogisticRegression C (scikit-learn default)")
+    probe_max_iter: int = Field(1000, ge=1, le=100_000, description="lbfgs iterations of the linear probe / fusion head")
+    mlp_hidden: tuple[int, ...] = Field((256,), min_length=1, max_length=4,
+                                        description="hidden widths of the MLP head; (256,) = two weight layers")
+    mlp_max_iter: int = Field(300, ge=1, le=100_000, description="MLPClassifier Adam epochs")
+    balanced: bool = Field(True, description="class-balanced weights for every head (paper §2.1 weighted loss)")
+    hog_size: tuple[int, int] = Field((128, 96), description="appearance baseline: frames resized to (width, height) before HOG")
+
+    @field_validator("hog_size")
+    @classmethod
+    def _hog_size(cls, v):
+        if any(s < 16 or s > 2048 or s % 8 for s in v):
+            raise ValueError(f"width and height must be multiples of 8 in 16..2048 (HOG cells of 8 px), got {v}")
+        return v
+
+    @field_validator("mlp_hidden")
+    @classmethod
+    def _mlp_hidden(cls, v):
+        if any(h < 1 or h > 65536 for h in v):
+            raise ValueError(f"hidden widths must be in 1..65536, got {v}")
+        return v
 
 
 class Params(_Section):

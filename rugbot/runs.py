@@ -1,0 +1,313 @@
+"""The run store: every training run is a :class:`RunSpec` with a stable hash, and its
+:class:`RunResult` is cached atomically under ``cache_dir("runs")/<hash>.pkl``.
+
+A spec holds exactly what the result depends on: the model and its own hyper-parameters, the
+training values it uses (none for logistic regression), the regime, the feature ablation, the
+seed, the window width, the subsampling, and a hash of the frame-table rows the regime trains
+and is evaluated on. So a rerun of a notebook reuses every cached run, a changed parameter
+reruns only the runs that read it, and new data retrains. Later sections share runs: the mixed
+Transformer with seed 0 and the full feature set is one spec, trained once, whichever table
+asks for it.
+
+Regimes (paper §2.6): ``mixed`` = sim train + real train, ``real_only`` = real train,
+``synthetic_only`` = sim train. Every run is evaluated on the real val and real test clips.
+
+:func:`run_many` is the local executor: cached runs come straight from the store, the rest run
+one per process with one torch thread each ("one run per core"), or in this process with all
+cores when ``workers`` is 1.
+"""
+from __future__ import annotations
+
+import hashlib
+import pickle
+import platform
+import time
+import weakref
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from rugbot import metrics, models
+from rugbot.cache import atomic_path, cache_dir
+from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
+from rugbot.params import MODELS, REGIMES, Params, stable_hash
+from rugbot.taxonomy import N_CLASSES, NAMES
+from rugbot.windows import Windows, from_frame_table
+
+STORE_VERSION = 1   # bump when the meaning of a stored result changes
+
+
+# ------------------------------------------------------------------------------------------
+# Regimes and input checks
+# ------------------------------------------------------------------------------------------
+def regime_rows(df: pd.DataFrame, regime: str) -> dict[str, np.ndarray]:
+    """Boolean row masks of the training, validation and test rows of a regime."""
+    if regime not in REGIMES:
+        raise ValueError(f"unknown regime {regime!r} (allowed: {', '.join(REGIMES)})")
+    dom, split = df["domain"].to_numpy(), df["split"].to_numpy()
+    sim_train = (dom == "sim") & (split == "train")
+    real_train = (dom == "real") & (split == "train")
+    train = {"mixed": sim_train | real_train, "real_only": real_train, "synthetic_only": sim_train}[regime]
+    return {"train": train, "val": (dom == "real") & (split == "val"), "test": (dom == "real") & (split == "test")}
+
+
+def check_frame_table(df: pd.DataFrame, regime: str, name: str = "frame table") -> dict[str, np.ndarray]:
+    """Refuse, before any training, a table a run cannot use -- one line naming the table and the problem.
+
+    The contract checks of :func:`rugbot.features.validate_frame_table` (columns, finite
+    features, labels 0..6, consecutive frames), plus: exactly the contract's columns, no empty
+    train / val / test split for the regime, every class present in training. Returns the
+    regime's row masks.
+    """
+    validate_frame_table(df, name)
+    extra = [c for c in df.columns if c not in FRAME_COLUMNS]
+    if extra:
+        raise FrameTableError(f"{name}: {len(df.columns)} columns, expected {len(FRAME_COLUMNS)}; unexpected {extra}")
+    rows = regime_rows(df, regime)
+    where = {"train": "sim+real train" if regime == "mixed" else ("real train" if regime == "real_only" else "sim train"),
+             "val": "real val", "test": "real test"}
+    for part, m in rows.items():
+        if not m.any():
+            raise FrameTableError(f"{name}: regime {regime}: the {part} split is empty (no {where[part]} rows)")
+    present = np.bincount(df["label"].to_numpy()[rows["train"]].astype(np.int64), minlength=N_CLASSES)
+    if (present == 0).any():
+        miss = ", ".join(NAMES[c] for c in np.flatnonzero(present == 0))
+        raise FrameTableError(f"{name}: regime {regime}: class(es) {miss} missing from the training rows ({where['train']})")
+    return rows
+
+
+_ROW_HASHES: dict[int, tuple] = {}   # id(df) -> (weakref to df, per-row hashes): hash a table once
+
+
+def _row_hashes(df: pd.DataFrame) -> np.ndarray:
+    hit = _ROW_HASHES.get(id(df))
+    if hit is not None and hit[0]() is df and len(hit[1]) == len(df):
+        return hit[1]
+    h = pd.util.hash_pandas_object(df[list(FRAME_COLUMNS)], index=False).to_numpy()
+    _ROW_HASHES[id(df)] = (weakref.ref(df, lambda _, i=id(df): _ROW_HASHES.pop(i, None)), h)
+    return h
+
+
+def data_hash(df: pd.DataFrame, regime: str) -> str:
+    """Hash of the content of the rows a regime trains and is evaluated on."""
+    rows = regime_rows(df, regime)
+    sel = rows["train"] | rows["val"] | rows["test"]
+    return hashlib.sha256(np.ascontiguousarray(_row_hashes(df)[sel]).tobytes()).hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------------------
+# Specs and results
+# ------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RunSpec:
+    """Everything a run's result depends on. ``key`` is its stable hash."""
+
+    model: str
+    hyper: dict
+    train: dict
+    regime: str
+    ablation: str
+    seed: int
+    width: int
+    max_train_windows: int | None
+    subsample_seed: int
+    data_hash: str
+    version: int = STORE_VERSION
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"unknown model {self.model!r} (allowed: {', '.join(MODELS)})")
+        if self.regime not in REGIMES:
+            raise ValueError(f"unknown regime {self.regime!r} (allowed: {', '.join(REGIMES)})")
+        ablation_mask(self.ablation)   # validates the name
+
+    @property
+    def key(self) -> str:
+        return stable_hash(asdict(self))
+
+    def label(self) -> str:
+        return f"{self.model}/{self.regime}/{self.ablation}/seed{self.seed}"
+
+
+def make_spec(params: Params, frame_table: pd.DataFrame, model: str, regime: str = "mixed",
+              ablation: str = "full", seed: int | None = None) -> RunSpec:
+    """The spec of one run, reading from ``params`` only the values this model depends on."""
+    seed = params.train.seeds[0] if seed is None else seed
+    return RunSpec(
+        model=model, hyper=models.hyper_params(model, params), train=models.train_params(model, params),
+        regime=regime, ablation=ablation, seed=int(seed),
+        width=1 if model == "logreg_frame" else params.windows.width,   # per-frame LogReg reads the centre only
+        max_train_windows=params.train.max_train_windows, subsample_seed=params.seed,
+        data_hash=data_hash(frame_table, regime))
+
+
+@dataclass
+class RunResult:
+    spec: dict
+    key: str
+    train_windows: int
+    test: dict                   # metrics.evaluate on real test
+    val: dict                    # ... on real val
+    y_true: np.ndarray           # real test labels
+    y_pred: np.ndarray           # real test predictions
+    proba: np.ndarray            # (n_test, 7) float32
+    clips: np.ndarray            # test clip id of each window
+    state: bytes                 # weights (torch state_dict / pickled scikit-learn pipeline)
+    history: dict                # loss curve, val F1 per epoch, epoch seconds, windows/s
+    wall_s: float
+    versions: dict
+    created: str = field(default_factory=lambda: time.strftime("%Y-%m-%dT%H:%M:%S"))
+    cached: bool = False         # set when read back from the store
+
+    @property
+    def macro_f1(self) -> float:
+        return self.test["macro_f1"]
+
+    @property
+    def val_macro_f1(self) -> float:
+        return self.val["macro_f1"]
+
+    def ci(self, n_boot: int = 1000, seed: int = 0) -> tuple[float, float]:
+        """95% bootstrap interval of test macro-F1 over test clips."""
+        return metrics.bootstrap_ci(self.y_true, self.y_pred, self.clips, n_boot, seed)
+
+    def model(self):
+        """The trained model, rebuilt from the stored weights."""
+        s = self.spec
+        m = models.build(s["model"], s["hyper"], s["train"], seed=s["seed"], progress=False)
+        return m.load_state_bytes(self.state, len(FEATURE_NAMES))
+
+
+def _versions() -> dict:
+    import sklearn
+    import torch
+    return {"python": platform.python_version(), "numpy": np.__version__, "pandas": pd.__version__,
+            "torch": torch.__version__, "scikit-learn": sklearn.__version__}
+
+
+def store_path(key: str) -> Path:
+    return cache_dir("runs") / f"{key}.pkl"
+
+
+def load(spec: RunSpec) -> RunResult | None:
+    """The cached result of ``spec``, or None."""
+    p = store_path(spec.key)
+    if not p.exists():
+        return None
+    with open(p, "rb") as f:
+        r = pickle.load(f)
+    r.cached = True
+    return r
+
+
+def save(result: RunResult) -> Path:
+    p = store_path(result.key)
+    with atomic_path(p) as tmp:
+        with open(tmp, "wb") as f:
+            pickle.dump(result, f, protocol=pickle.HIGHEST_PROTOCOL)
+    return p
+
+
+# ------------------------------------------------------------------------------------------
+# Running
+# ------------------------------------------------------------------------------------------
+def datasets(spec: RunSpec, frame_table: pd.DataFrame, name: str = "frame table"):
+    """(train, val, test) as (Windows, labels, clip ids), after the input checks."""
+    rows = check_frame_table(frame_table, spec.regime, name)
+    width = max(spec.width, 1)
+    w = from_frame_table(frame_table, width, ablation_mask(spec.ablation), name)
+    y = frame_table["label"].to_numpy().astype(np.int64)
+    clips = frame_table["episode"].astype(str).to_numpy()
+    out = []
+    for part in ("train", "val", "test"):
+        r = np.flatnonzero(rows[part])
+        if part == "train" and spec.max_train_windows and len(r) > spec.max_train_windows:
+            rng = np.random.default_rng(spec.subsample_seed)
+            r = np.sort(rng.choice(r, spec.max_train_windows, replace=False))
+            if len(np.unique(y[r])) < N_CLASSES:
+                raise FrameTableError(f"{name}: train.max_train_windows={spec.max_train_windows} leaves a class without training windows")
+        out.append((w.subset(r), y[r], clips[r]))
+    return out
+
+
+def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads: int | None = None,
+        eval_batch_size: int = 8192, name: str = "frame table") -> RunResult:
+    """The result of ``spec``: from the store when cached, else trained, evaluated and stored."""
+    cached = load(spec)
+    if cached is not None:
+        return cached
+    (xtr, ytr, _), (xva, yva, _), (xte, yte, cte) = datasets(spec, frame_table, name)
+    t0 = time.perf_counter()
+    m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress,
+                     threads=threads, eval_batch_size=eval_batch_size)
+    m.fit(xtr, ytr, val=(xva, yva))
+    proba = m.predict_proba(xte).astype(np.float32)
+    pred = proba.argmax(1)
+    pva = m.predict(xva)
+    wall = time.perf_counter() - t0
+    h = m.history
+    hist = asdict(h) if h is not None else {"converged": getattr(m, "converged", None)}
+    result = RunResult(spec=asdict(spec), key=spec.key, train_windows=len(xtr),
+                       test=metrics.evaluate(yte, pred), val=metrics.evaluate(yva, pva),
+                       y_true=yte, y_pred=pred, proba=proba, clips=cte, state=m.state_bytes(),
+                       history=hist, wall_s=wall, versions=_versions())
+    save(result)
+    return result
+
+
+_WORKER_TABLE: pd.DataFrame | None = None
+
+
+def _init_worker(frame_table: pd.DataFrame) -> None:
+    global _WORKER_TABLE
+    import torch
+    torch.set_num_threads(1)
+    _WORKER_TABLE = frame_table
+
+
+def _work(spec: RunSpec) -> RunResult:
+    return run(spec, _WORKER_TABLE, progress=False, threads=1)
+
+
+def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, progress: bool = True,
+             threads: int | None = None) -> list[RunResult]:
+    """Results of all ``specs`` in order. Cached ones are read; the rest are trained, in
+    ``workers`` processes with one thread each when ``workers`` > 1 (one run per core)."""
+    by_key: dict[str, RunResult] = {}
+    todo: dict[str, RunSpec] = {}
+    for s in specs:
+        r = load(s)
+        if r is not None:
+            by_key[s.key] = r
+        else:
+            todo.setdefault(s.key, s)
+    if todo:
+        for s in todo.values():                      # refuse bad input before any training starts
+            check_frame_table(frame_table, s.regime)
+        if workers <= 1 or len(todo) == 1:
+            for s in tqdm(list(todo.values()), desc="runs", disable=not progress):
+                by_key[s.key] = run(s, frame_table, progress=progress, threads=threads)
+        else:
+            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
+                                     initializer=_init_worker, initargs=(frame_table,)) as ex:
+                futs = {k: ex.submit(_work, s) for k, s in todo.items()}
+                for k in tqdm(list(futs), desc=f"runs ({workers} workers)", disable=not progress):
+                    by_key[k] = futs[k].result()
+    return [by_key[s.key] for s in specs]
+
+
+def summary(results: list[RunResult], n_boot: int = 1000) -> pd.DataFrame:
+    """One row per result: model, regime, ablation, seed, train windows, test / val macro-F1, CI, wall."""
+    rows = []
+    for r in results:
+        lo, hi = r.ci(n_boot)
+        s = r.spec
+        rows.append({"model": s["model"], "regime": s["regime"], "ablation": s["ablation"], "seed": s["seed"],
+                     "train_windows": r.train_windows, "test_f1": r.macro_f1, "ci_low": lo, "ci_high": hi,
+                     "val_f1": r.val_macro_f1, "wall_s": r.wall_s, "cached": r.cached, "key": r.key})
+    return pd.DataFrame(rows)
