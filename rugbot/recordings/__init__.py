@@ -1,0 +1,273 @@
+"""The real domain: overhead clips -> tracked hook -> the 13-feature frame table (paper §3.2, §3.4).
+
+Two sources go through exactly the same code:
+
+* **recorded** -- ``recordings.clips_dir`` names a folder of videos (``.mp4``/``.avi``), one
+  boundary file per video (``<stem>.labels.csv``, see :mod:`rugbot.recordings.labels`) and a
+  calibration file (``recordings.calibration`` or ``<clips_dir>/calibration.json``);
+* **surrogate** -- when no folder is given, :mod:`rugbot.recordings.surrogate` renders the clips
+  (video, boundary file, calibration) into the cache first.
+
+Each video is tracked (:func:`rugbot.tracking.track_video`, cached by the video's content hash
+and the tracking parameters), its boundary file is checked against its frame count, and clips
+under ``tracking.coverage_threshold`` are excluded with the reason logged. A clip that cannot be
+read (bad video, boundary file or calibration) is excluded the same way, with one line naming
+the file, and the others go on.
+
+Real-domain features (Table 1): hook_x, hook_y from the track, normalised to the warp-frame box;
+hook_vx, hook_vy its per-frame difference; hook_engaged by the simulator's own rule
+(:meth:`rugbot.warp.Warp.engaged`) applied to the tracked position; orientation, gripper and the
+five joints zero. Frames the tracker could not cover hold the last tracked position (the paper
+does not say; this keeps every labelled frame, so windows stay consecutive), and their velocity
+is then zero.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rugbot.cache import atomic_path, cache_dir
+from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
+from rugbot.params import Params, stable_hash
+from rugbot.recordings.labels import LabelError, frame_labels, read_boundaries
+from rugbot.warp import Warp
+
+log = logging.getLogger("rugbot.recordings")
+VIDEO_SUFFIXES = (".mp4", ".avi")
+CLIP_COLUMNS = ("clip", "source", "split", "video", "labels", "calibration", "truth", "frames",
+                "aruco", "tape", "interp", "untracked", "coverage", "excluded", "reason", "track")
+TRACKER_VERSION = 1  # bump when the tracker's output for the same inputs changes
+
+
+class RecordingsError(ValueError):
+    """A recordings folder that cannot be used at all (one line naming the folder or file)."""
+
+
+def file_hash(path: str | Path, n: int = 16) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:n]
+
+
+def split_of(stems: list[str], p: Params) -> dict[str, str]:
+    """Clip stem -> train/val/test: the file lists in params, else name order with the split counts."""
+    rp = p.recordings
+    if rp.train_files is not None:
+        out = {}
+        for split, names in (("train", rp.train_files), ("val", rp.val_files), ("test", rp.test_files)):
+            for nm in names:
+                out[Path(nm).stem if Path(nm).suffix.lower() in VIDEO_SUFFIXES else nm] = split
+        return {s: out[s] for s in stems if s in out}
+    stems = sorted(stems)
+    s = rp.split
+    if len(stems) != s.train + s.val + s.test:
+        raise RecordingsError(f"recordings: {len(stems)} clips found but split is {s.train}/{s.val}/{s.test}; "
+                              f"set recordings.split (and n_clips) or list train_files/val_files/test_files")
+    return {nm: ("train" if i < s.train else "val" if i < s.train + s.val else "test") for i, nm in enumerate(stems)}
+
+
+# ---------------------------------------------------------------------------------------------
+# The clip list: render (surrogate) or find (recorded), then track with caching
+# ---------------------------------------------------------------------------------------------
+
+
+def _jobs(p: Params) -> list[dict]:
+    rp = p.recordings
+    if rp.clips_dir is None:
+        from rugbot.recordings import surrogate
+        from rugbot.tracking import write_calibration
+        d = cache_dir("surrogate", surrogate.surrogate_key(p))
+        calib = d / "calibration.json"
+        if not calib.exists():
+            write_calibration(calib, surrogate.calibration(rp, p.warp, p.tracking.aruco_dictionary, p.tracking.marker_ids))
+        names = [f"clip_{i:03d}" for i in range(rp.n_clips)]
+        split = split_of(names, p)
+        pj = p.model_dump(mode="json")
+        return [{"clip": nm, "source": "surrogate", "split": split[nm], "video": str(d / f"{nm}.mp4"),
+                 "labels": str(d / f"{nm}.labels.csv"), "truth": str(d / f"{nm}.truth.csv"), "calibration": str(calib),
+                 "render": {"params": pj, "name": nm, "dir": str(d), "seed": int(stable_hash([p.seed, i]), 16) % (2 ** 31)}}
+                for i, nm in enumerate(names)]
+    folder = Path(rp.clips_dir)
+    if not folder.is_absolute():
+        from rugbot.params import REPO_ROOT
+        folder = REPO_ROOT / folder
+    if not folder.is_dir():
+        raise RecordingsError(f"recordings.clips_dir: {folder}: no such folder")
+    videos = sorted(f for f in folder.iterdir() if f.suffix.lower() in VIDEO_SUFFIXES)
+    if not videos:
+        raise RecordingsError(f"recordings.clips_dir: {folder}: no .mp4/.avi videos")
+    if rp.calibration:
+        calib = Path(rp.calibration)
+        calib = calib if calib.is_absolute() else folder / calib
+    else:
+        cands = [folder / f"calibration{s}" for s in (".json", ".yaml", ".yml")]
+        calib = next((c for c in cands if c.exists()), cands[0])
+    split = split_of([v.stem for v in videos], p)
+    unlisted = [v.name for v in videos if v.stem not in split]
+    if unlisted:
+        log.warning("recordings: %d video(s) in no split list, skipped: %s", len(unlisted), ", ".join(unlisted[:5]))
+    return [{"clip": v.stem, "source": "recorded", "split": split[v.stem], "video": str(v),
+             "labels": str(v.with_name(v.stem + ".labels.csv")), "truth": None, "calibration": str(calib), "render": None}
+            for v in videos if v.stem in split]
+
+
+def _track_key(video: str, calib: str, p: Params) -> str:
+    return stable_hash({"v": TRACKER_VERSION, "video": file_hash(video), "calib": file_hash(calib),
+                        "tracking": p.tracking.model_dump(mode="json")})
+
+
+def _process(job: dict, p_json: dict) -> dict:
+    """Render (surrogate, if not cached), track (if not cached) and check one clip's labels."""
+    from rugbot.tracking import CalibrationError, TrackError, coverage, track_video
+    p = Params.model_validate(p_json)
+    rec = {k: job[k] for k in ("clip", "source", "split", "video", "labels", "calibration", "truth")}
+    rec.update(frames=0, aruco=np.nan, tape=np.nan, interp=np.nan, untracked=np.nan, coverage=np.nan,
+               excluded=True, reason="", track=None)
+    try:
+        if job["render"] is not None and not all(Path(job[k]).exists() for k in ("video", "labels", "truth")):
+            from rugbot.recordings.surrogate import render_clip
+            render_clip(job["render"])
+        if not Path(job["calibration"]).exists():
+            raise CalibrationError(f"{job['calibration']}: calibration file not found")
+        if not Path(job["video"]).exists():
+            raise TrackError(f"{job['video']}: video file not found")
+        key = _track_key(job["video"], job["calibration"], p)
+        out = cache_dir("tracks") / f"{job['clip']}-{key}.parquet"
+        if out.exists():
+            df = pd.read_parquet(out)
+        else:
+            df = track_video(job["video"], job["calibration"], out, p.tracking)
+        cov = coverage(df["source"].astype(str))
+        rec.update(frames=int(len(df)), aruco=cov["aruco"], tape=cov["tape"], interp=cov["interp"],
+                   untracked=cov["untracked"], coverage=cov["coverage"], track=str(out))
+        read_boundaries(job["labels"], n_frames=len(df), clip=job["clip"])
+        if cov["coverage"] < p.tracking.coverage_threshold:
+            rec["reason"] = f"coverage {100 * cov['coverage']:.1f}% < {100 * p.tracking.coverage_threshold:.0f}%"
+        else:
+            rec["excluded"] = False
+    except (TrackError, CalibrationError, LabelError) as e:
+        rec["reason"] = str(e)
+    except Exception as e:  # a broken file must not stop the other clips
+        rec["reason"] = f"{job['video']}: {type(e).__name__}: {e}".splitlines()[0]
+    return rec
+
+
+def clips(params: Params, progress: bool = True) -> pd.DataFrame:
+    """Per clip: video, boundary file, split, coverage split, excluded-or-not and why.
+
+    Renders (surrogate) and tracks what is not cached yet, ``recordings.surrogate.workers`` /
+    ``tracking.workers`` processes at a time.
+    """
+    from tqdm.auto import tqdm
+
+    p = params
+    jobs = _jobs(p)
+    pj = p.model_dump(mode="json")
+    workers = p.recordings.surrogate.workers if p.recordings.clips_dir is None else p.tracking.workers
+    recs = []
+    bar = tqdm(total=len(jobs), desc=f"clips ({jobs[0]['source'] if jobs else 'none'})", disable=not progress, leave=False)
+    if workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn")) as ex:
+            futs = [ex.submit(_process, j, pj) for j in jobs]
+            for f in as_completed(futs):
+                recs.append(f.result())
+                bar.update()
+    else:
+        for j in jobs:
+            recs.append(_process(j, pj))
+            bar.update()
+    bar.close()
+    df = pd.DataFrame(recs, columns=list(CLIP_COLUMNS)).sort_values("clip").reset_index(drop=True)
+    for r in df.itertuples():
+        if r.excluded:
+            log.warning("excluded %s: %s", r.clip, r.reason)
+    return df
+
+
+# ---------------------------------------------------------------------------------------------
+# The real-domain frame table
+# ---------------------------------------------------------------------------------------------
+
+
+def features_from_track(track: pd.DataFrame, warp: Warp) -> np.ndarray:
+    """(n, 13) float32 features of one tracked clip (Table 1: the sim-only columns are zero)."""
+    xy = track[["x", "y"]].astype(float).copy()
+    xy = xy.ffill().bfill().to_numpy()
+    if not np.isfinite(xy).all():
+        xy = np.nan_to_num(xy, nan=0.5)
+    v = np.vstack([np.zeros((1, 2)), np.diff(xy, axis=0)])
+    f = np.zeros((len(xy), len(FEATURE_NAMES)), dtype=np.float32)
+    ix = {n: i for i, n in enumerate(FEATURE_NAMES)}
+    f[:, ix["hook_x"]], f[:, ix["hook_y"]] = xy[:, 0], xy[:, 1]
+    f[:, ix["hook_vx"]], f[:, ix["hook_vy"]] = v[:, 0], v[:, 1]
+    f[:, ix["hook_engaged"]] = warp.engaged(xy[:, 0], xy[:, 1])
+    return f
+
+
+def features_with_orientation(track: pd.DataFrame, warp: Warp) -> np.ndarray:
+    """Option (not in the paper): hook_dx, hook_dy from the ArUco pose (tip-to-handle, image), held between detections."""
+    f = features_from_track(track, warp)
+    d = track[["handle_dx", "handle_dy"]].astype(float).ffill().fillna(0.0).to_numpy()
+    ix = {n: i for i, n in enumerate(FEATURE_NAMES)}
+    f[:, ix["hook_dx"]], f[:, ix["hook_dy"]] = d[:, 0], d[:, 1]
+    return f
+
+
+def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
+    """The real-domain frame table (domain "real"), excluded clips absent; cached by its inputs."""
+    p = params
+    cl = clips(p, progress=progress)
+    use = cl[~cl["excluded"]]
+    key = stable_hash({"v": TRACKER_VERSION, "warp": p.warp.model_dump(mode="json"),
+                       "orient": p.tracking.orientation_from_aruco,
+                       "clips": [[r.clip, r.source, r.split, Path(r.track).name, file_hash(r.labels)] for r in use.itertuples()]})
+    path = cache_dir("real") / f"frames-{key}.parquet"
+    if path.exists():
+        return pd.read_parquet(path)
+    warp = Warp(p.warp)
+    parts = []
+    for r in use.itertuples():
+        tr = pd.read_parquet(r.track)
+        lab = frame_labels(read_boundaries(r.labels, n_frames=len(tr), clip=r.clip))
+        f = (features_with_orientation if p.tracking.orientation_from_aruco else features_from_track)(tr, warp)
+        d = pd.DataFrame(f, columns=list(FEATURE_NAMES))
+        d.insert(0, "label", lab.astype(np.int64))
+        d.insert(0, "split", r.split)
+        d.insert(0, "frame", np.arange(len(tr), dtype=np.int64))
+        d.insert(0, "episode", r.clip)
+        d.insert(0, "source", r.source)
+        d.insert(0, "domain", "real")
+        parts.append(d)
+    if not parts:
+        raise RecordingsError(f"recordings: no usable clips ({len(cl)} excluded; see the log)")
+    df = pd.concat(parts, ignore_index=True)[list(FRAME_COLUMNS)]
+    validate_frame_table(df, "real frame table")
+    with atomic_path(path) as tmp:
+        df.to_parquet(tmp, index=False)
+    return df
+
+
+def truth_error(cl: pd.DataFrame) -> pd.DataFrame:
+    """Tracker error (pixels) against the rendered tip, per tracked frame of the surrogate clips.
+
+    Reads the renderer's ground-truth sidecar: used for this statistic only, never for features.
+    """
+    rows = []
+    for r in cl.itertuples():
+        if r.truth is None or not isinstance(r.track, str) or not Path(r.truth).exists():
+            continue
+        tr = pd.read_parquet(r.track)
+        gt = pd.read_csv(r.truth)
+        n = min(len(tr), len(gt))
+        err = np.hypot(tr["tip_u"].to_numpy()[:n] - gt["tip_u"].to_numpy()[:n], tr["tip_v"].to_numpy()[:n] - gt["tip_v"].to_numpy()[:n])
+        rows.append(pd.DataFrame({"clip": r.clip, "frame": np.arange(n), "source": tr["source"].astype(str).to_numpy()[:n], "error_px": err}))
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=["clip", "frame", "source", "error_px"])

@@ -1,0 +1,108 @@
+"""Boundary label files: one CSV per clip, one row per labelled segment.
+
+Format (``<clip>.labels.csv``; header required; frames are 0-based and ``end_frame`` is inclusive)::
+
+    clip,start_frame,end_frame,label
+    clip_000,0,17,GRASP
+    clip_000,18,41,LOOP_R
+
+``label`` is a sub-action name (``LOOP_R``), its abbreviation (``LR``) or its id (``1``). Rows
+must tile the clip exactly: the first starts at frame 0, each starts one frame after the
+previous one ends, the last ends at the clip's last frame. Two consecutive rows may carry the
+same label (a loop tied twice). The loader refuses anything else with one line naming the file
+and the row (row 1 is the first row after the header).
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from rugbot.cache import atomic_path
+from rugbot.taxonomy import NAMES, label_of
+
+COLUMNS = ("clip", "start_frame", "end_frame", "label")
+
+
+class LabelError(ValueError):
+    """A boundary file that cannot be used; ``str()`` names the file and the row."""
+
+
+def read_boundaries(path: str | Path, n_frames: int | None = None, clip: str | None = None) -> list[tuple[int, int, int]]:
+    """Load and check one boundary file -> [(start, end, label id), ...] covering frames 0..n_frames-1."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise LabelError(f"{path}: boundary file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise LabelError(f"{path}: cannot read boundary file ({e})") from None
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise LabelError(f"{path}: empty boundary file (expected header {','.join(COLUMNS)})")
+    reader = csv.reader(lines)
+    header = [h.strip() for h in next(reader)]
+    if tuple(header) != COLUMNS:
+        raise LabelError(f"{path}: header is {','.join(header)!r}, expected {','.join(COLUMNS)!r}")
+    rows: list[tuple[int, int, int]] = []
+    for i, rec in enumerate(reader, start=1):
+        where = f"{path}: row {i}"
+        if len(rec) != 4:
+            raise LabelError(f"{where}: expected 4 fields ({','.join(COLUMNS)}), got {len(rec)}")
+        name, s, e, lab = (x.strip() for x in rec)
+        if clip is not None and name != clip:
+            raise LabelError(f"{where}: clip {name!r} does not match the video {clip!r}")
+        try:
+            s, e = int(s), int(e)
+        except ValueError:
+            raise LabelError(f"{where}: start_frame/end_frame must be integers (got {rec[1]!r}, {rec[2]!r})") from None
+        try:
+            lab = int(label_of(lab))
+        except ValueError:
+            raise LabelError(f"{where}: unknown label {lab!r} (allowed: {', '.join(NAMES)})") from None
+        if s < 0 or e < s:
+            raise LabelError(f"{where}: need 0 <= start_frame <= end_frame (got {s}..{e})")
+        if rows:
+            prev = rows[-1][1]
+            if s <= prev:
+                raise LabelError(f"{where}: frames {s}..{e} overlap the previous row (which ends at {prev})")
+            if s > prev + 1:
+                raise LabelError(f"{where}: gap: frames {prev + 1}..{s - 1} have no label")
+        elif s != 0:
+            raise LabelError(f"{where}: gap: frames 0..{s - 1} have no label (the first row must start at 0)")
+        if n_frames is not None and e >= n_frames:
+            raise LabelError(f"{where}: end_frame {e} is past the clip end (the clip has {n_frames} frames, last {n_frames - 1})")
+        rows.append((s, e, lab))
+    if not rows:
+        raise LabelError(f"{path}: no rows after the header")
+    if n_frames is not None and rows[-1][1] != n_frames - 1:
+        raise LabelError(f"{path}: row {len(rows)}: gap: frames {rows[-1][1] + 1}..{n_frames - 1} at the clip end have no label")
+    return rows
+
+
+def frame_labels(rows: list[tuple[int, int, int]]) -> np.ndarray:
+    """Per-frame label ids from checked boundary rows."""
+    out = np.empty(rows[-1][1] + 1, dtype=np.int64)
+    for s, e, lab in rows:
+        out[s:e + 1] = lab
+    return out
+
+
+def rows_from_frames(labels) -> list[tuple[int, int, int]]:
+    """Boundary rows of a per-frame label array (consecutive equal labels form one row)."""
+    labels = np.asarray(labels)
+    cuts = [0] + [i for i in range(1, len(labels)) if labels[i] != labels[i - 1]] + [len(labels)]
+    return [(cuts[i], cuts[i + 1] - 1, int(labels[cuts[i]])) for i in range(len(cuts) - 1)]
+
+
+def write_boundaries(path: str | Path, clip: str, rows) -> Path:
+    """Write a boundary file atomically (labels by name)."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(COLUMNS)
+            for s, e, lab in rows:
+                w.writerow([clip, int(s), int(e), NAMES[int(lab)]])
+    return path
