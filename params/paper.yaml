@@ -15,11 +15,24 @@ warp:                       # the miniature warp (not given in the paper; a tabl
 
 sim:                        # §3.3
   episodes: 299
-  knots_per_episode: 4
+  knots_per_episode: 5          # a run of knots on consecutive pairs (paper: ~950 frames an episode)
   fps: 20
   timestep: 0.002
   joint_noise_rad: 0.04
   feature_noise: 0.003
+  durations_s:              # mean seconds per primitive, from the task (see rugbot/params.py SimDurations)
+    grasp: 1.6
+    loop_r: 2.0
+    loop_l: 2.0
+    pull: 1.4
+    beat: 1.4
+    advance: 1.0
+    reset: 2.0
+  duration_jitter: 0.15     # each instance lasts mean x U(0.85, 1.15)
+  max_attempts: 8           # fresh seeds per episode before the dataset gives up
+  gripper_closed_below: 0.3 # validation: PULL keeps gripper_open below this
+  joint_limit_margin_rad: 0.01
+  max_jump: 0.25            # validation: hook step per frame, normalised units (70 mm in 50 ms: an outlier)
   workers: 2
   render_width: 640
   render_height: 480

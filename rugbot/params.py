@@ -60,18 +60,58 @@ class WarpParams(_Section):
         return self
 
 
-class SimParams(_Section):
-    """Scripted SO-101 episodes (paper §3.3)."""
+class SimDurations(_Section):
+    """Mean duration of each motion primitive (s), set from the physical task, not from results.
 
-    episodes: int = Field(299, ge=1, le=100_000)
-    knots_per_episode: int = Field(4, ge=1, le=64, description="full knot cycles tied per episode")
+    Loops are the slowest: the hook tip travels ~6 cm around a thread and under it, slowly
+    enough (~3 cm/s) to carry the yarn. GRASP approaches the feeder, descends and closes the
+    gripper (the STS3215 jaw needs ~0.3 s). PULL draws the tails 4 cm; BEAT is two comb strokes;
+    ADVANCE a 28 mm hop to the next pair; RESET a ~25 cm return to the rest pose.
+    """
+
+    grasp: float = Field(1.6, gt=0.1, le=30, description="GRASP: take the yarn at the feeder (s)")
+    loop_r: float = Field(2.0, gt=0.1, le=30, description="LOOP_R: loop around the right thread (s)")
+    loop_l: float = Field(2.0, gt=0.1, le=30, description="LOOP_L: loop around the left thread (s)")
+    pull: float = Field(1.4, gt=0.1, le=30, description="PULL: both tails toward the weaver (s)")
+    beat: float = Field(1.4, gt=0.1, le=30, description="BEAT: two strokes against the previous row (s)")
+    advance: float = Field(1.0, gt=0.1, le=30, description="ADVANCE: hop to the next pair (s)")
+    reset: float = Field(2.0, gt=0.1, le=30, description="RESET: back to the rest pose (s)")
+
+
+class SimParams(_Section):
+    """Scripted SO-101 episodes (paper §3.3), read by :mod:`rugbot.sim`.
+
+    Frame budget: an episode of 5 knots lasts 5 x 8.4 s + 4 ADVANCE + 1 RESET = 48 s, i.e.
+    ~960 frames at 20 fps, so 299 episodes give ~287K frames (paper: 283,968 synthetic windows).
+    """
+
+    episodes: int = Field(299, ge=1, le=100_000, description="accepted episodes in the dataset")
+    knots_per_episode: int = Field(5, ge=1, le=64, description="full knot cycles tied per episode, on consecutive "
+                                   "pairs from a random start (a run of one yarn colour); <= warp.n_pairs")
     fps: int = Field(20, ge=1, le=240, description="recording rate")
-    timestep: float = Field(0.002, gt=0, le=0.02, description="physics step (s)")
-    joint_noise_rad: float = Field(0.04, ge=0, le=1.0, description="per-episode noise on waypoints")
-    feature_noise: float = Field(0.003, ge=0, le=1.0, description="Gaussian noise added to features at recording")
+    timestep: float = Field(0.002, gt=0, le=0.02, description="physics step (s); 1 / (fps * timestep) must be a whole number")
+    joint_noise_rad: float = Field(0.04, ge=0, le=1.0, description="sigma of the joint offset drawn per primitive "
+                                   "instance and added to all its IK waypoints (rad)")
+    feature_noise: float = Field(0.003, ge=0, le=1.0, description="sigma of Gaussian noise added to the continuous "
+                                 "features at recording (engagement is recomputed from the noisy position)")
+    durations_s: SimDurations = SimDurations()
+    duration_jitter: float = Field(0.15, ge=0, lt=0.9, description="each primitive instance lasts its mean "
+                                   "duration times a uniform factor in 1 +/- this")
+    max_attempts: int = Field(8, ge=1, le=1000, description="fresh seeds tried for one episode before giving up")
+    gripper_closed_below: float = Field(0.3, gt=0, le=1, description="validation: PULL needs gripper_open below this on every frame")
+    joint_limit_margin_rad: float = Field(0.01, ge=0, le=0.5, description="validation: an arm joint this close to its limit is a limit hit")
+    max_jump: float = Field(0.25, gt=0, le=1, description="validation: largest hook step per frame (normalised units); 0.25 = 70 mm in 50 ms, faster than the STS3215 servos can move the tip (~1.4 m/s)")
     workers: int = Field(2, ge=1, le=256, description="processes generating episodes")
-    render_width: int = Field(640, ge=32, le=4096)
-    render_height: int = Field(480, ge=32, le=4096)
+    render_width: int = Field(640, ge=32, le=4096, description="overhead camera image width (px), also for Figure 5")
+    render_height: int = Field(480, ge=32, le=4096, description="overhead camera image height (px)")
+
+    @model_validator(mode="after")
+    def _whole_steps_per_frame(self):
+        spf = 1.0 / (self.fps * self.timestep)
+        if abs(spf - round(spf)) > 1e-6:
+            raise ValueError(f"timestep: 1 / (fps * timestep) must be a whole number of physics steps per frame "
+                             f"(fps {self.fps}, timestep {self.timestep} give {spf:.3f})")
+        return self
 
 
 class SplitParams(_Section):

@@ -1,0 +1,181 @@
+"""The synthetic frame table: ``sim.episodes`` accepted episodes, generated on all cores, cached.
+
+Episode ``i`` tries attempts 0, 1, ... (each its own seed, see :func:`rugbot.sim.episode.rng_for`)
+until one passes validation; each rejected attempt is kept in the validation report with its
+reason. The table and the report are deterministic for ``params.seed`` whatever ``sim.workers``
+is, and cached under ``cache_dir("sim")`` keyed by the sim and warp params they depend on, the
+seed and :data:`CODE_VERSION` (bump it when a change here alters the episodes).
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rugbot.cache import atomic_path, cache_dir, write_json
+from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
+from rugbot.params import Params, stable_hash
+from rugbot.taxonomy import NAMES
+
+CODE_VERSION = "sim-1"
+# sim keys that do not change the episodes (how many processes, the figure resolution).
+_NOT_IN_KEY = ("workers", "render_width", "render_height")
+IN_PROCESS_BELOW = 8      # episodes per worker below which no pool is started
+
+
+class SimDatasetError(RuntimeError):
+    """No valid episode could be made for some index; ``str()`` names it and the reasons."""
+
+
+def cache_key(params: Params) -> str:
+    sim = params.sim.model_dump(mode="json")
+    for k in _NOT_IN_KEY:
+        sim.pop(k)
+    return stable_hash({"sim": sim, "warp": params.warp.model_dump(mode="json"), "seed": params.seed, "code": CODE_VERSION})
+
+
+def paths(params: Params) -> tuple[Path, Path]:
+    key = cache_key(params)
+    d = cache_dir("sim")
+    return d / f"sim_{key}.parquet", d / f"sim_{key}.report.json"
+
+
+# --- worker side -----------------------------------------------------------------------------
+_CTX = None
+
+
+def _init(params_json: str):
+    global _CTX
+    os.environ.setdefault("MUJOCO_GL", "osmesa")
+    from rugbot.sim.episode import Context
+    _CTX = Context(Params.model_validate_json(params_json))
+
+
+def _episode(index: int):
+    """Accepted episode ``index``: (index, table or None, attempts as report rows)."""
+    from rugbot.sim.episode import EpisodeRejected, run
+    rows = []
+    for attempt in range(_CTX.params.sim.max_attempts):
+        try:
+            ep = run(_CTX, index, attempt)
+        except EpisodeRejected as e:
+            rows.append({"episode": episode_id(index), "attempt": attempt, "accepted": False,
+                         "category": e.category, "reason": str(e), "frames": 0})
+            continue
+        rows.append({"episode": episode_id(index), "attempt": attempt, "accepted": True,
+                     "category": "", "reason": "", "frames": len(ep.table)})
+        return index, ep.table, rows
+    return index, None, rows
+
+
+def episode_id(index: int) -> str:
+    return f"sim_{index:04d}"
+
+
+# --- driver side -----------------------------------------------------------------------------
+def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Simulate every episode (no cache): (frame table, validation report)."""
+    from tqdm.auto import tqdm
+
+    n = params.sim.episodes
+    # A worker costs ~3 s to start (imports + mesh loading); an episode ~0.1-0.3 s. Small runs
+    # (the quick profile) are faster in this process; the result is the same either way.
+    workers = params.sim.workers if n >= IN_PROCESS_BELOW * params.sim.workers else 1
+    pj = params.model_dump_json()
+    results = []
+    bar = tqdm(total=n, desc="sim episodes", unit="ep", disable=not progress)
+    if workers == 1:
+        _init(pj)
+        it = map(_episode, range(n))
+        for r in it:
+            results.append(r)
+            bar.update()
+    else:
+        # spawn: a clean interpreter per worker (no inherited OpenGL or MuJoCo state)
+        with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=(pj,)) as pool:
+            for r in pool.imap(_episode, range(n), chunksize=1):
+                results.append(r)
+                bar.update()
+    bar.close()
+    report = pd.DataFrame([row for _, _, rows in results for row in rows],
+                          columns=["episode", "attempt", "accepted", "category", "reason", "frames"])
+    failed = [(i, rows) for i, t, rows in results if t is None]
+    if failed:
+        i, rows = failed[0]
+        raise SimDatasetError(f"sim: no valid episode for {episode_id(i)} in {len(rows)} attempts "
+                              f"(sim.max_attempts); last reason: {rows[-1]['reason']}"
+                              + (f" ({len(failed) - 1} more episodes failed)" if len(failed) > 1 else ""))
+    parts = []
+    for i, table, _ in sorted(results, key=lambda r: r[0]):
+        t = table.copy()
+        t.insert(0, "split", "train")
+        t.insert(0, "episode", episode_id(i))
+        t.insert(0, "source", "sim")
+        t.insert(0, "domain", "sim")
+        parts.append(t)
+    df = pd.concat(parts, ignore_index=True)[list(FRAME_COLUMNS)]
+    df[list(FEATURE_NAMES)] = df[list(FEATURE_NAMES)].astype(np.float32)
+    validate_frame_table(df, "sim frame table")
+    return df, report
+
+
+def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
+    """The cached synthetic frame table (domain = source = "sim", split = "train")."""
+    table_path, report_path = paths(params)
+    if table_path.exists() and report_path.exists():
+        return pd.read_parquet(table_path)
+    t0 = time.perf_counter()
+    df, report = generate(params, progress=progress)
+    wall = time.perf_counter() - t0
+    with atomic_path(report_path) as tmp:      # the report first: a table is never cached without one
+        Path(tmp).write_text(json.dumps({"wall_s": wall, "workers": params.sim.workers,
+                                         "rows": report.to_dict(orient="records")}, indent=1) + "\n")
+    with atomic_path(table_path) as tmp:
+        df.to_parquet(tmp, index=False)
+    return df
+
+
+def validation_report(params: Params, progress: bool = True) -> pd.DataFrame:
+    """Every attempt made for the cached dataset: episode, attempt, accepted, category, reason, frames."""
+    table_path, report_path = paths(params)
+    if not report_path.exists():
+        dataset(params, progress=progress)
+    rows = json.loads(report_path.read_text())["rows"]
+    return pd.DataFrame(rows, columns=["episode", "attempt", "accepted", "category", "reason", "frames"])
+
+
+def validation_counts(report: pd.DataFrame) -> pd.DataFrame:
+    """One row per outcome: accepted episodes, then each rejection category with its count."""
+    acc = report[report["accepted"]]
+    rej = report[~report["accepted"]]
+    rows = [{"outcome": "accepted", "count": len(acc), "example": ""}]
+    for cat, g in rej.groupby("category", sort=True):
+        rows.append({"outcome": f"rejected: {cat}", "count": len(g), "example": f"{g['episode'].iloc[0]}: {g['reason'].iloc[0]}"})
+    rows.append({"outcome": "rejected (all reasons)", "count": len(rej), "example": ""})
+    return pd.DataFrame(rows)
+
+
+def class_counts(df: pd.DataFrame) -> pd.DataFrame:
+    """Frames per class (and share, episodes containing it) of a frame table."""
+    g = df.groupby("label")
+    out = pd.DataFrame({"label": np.arange(len(NAMES)), "class": list(NAMES)})
+    out["frames"] = out["label"].map(g.size()).fillna(0).astype(int)
+    out["share"] = out["frames"] / max(1, out["frames"].sum())
+    out["mean_frames_per_segment"] = out["label"].map(_segment_lengths(df)).astype(float).round(1)
+    tot = pd.DataFrame([{"label": -1, "class": "total", "frames": int(out["frames"].sum()), "share": 1.0,
+                         "mean_frames_per_segment": np.nan}])
+    return pd.concat([out, tot], ignore_index=True)
+
+
+def _segment_lengths(df: pd.DataFrame) -> pd.Series:
+    lab = df["label"].to_numpy()
+    ep = df["episode"].to_numpy()
+    cut = np.flatnonzero((np.diff(lab) != 0) | (ep[1:] != ep[:-1])) + 1
+    starts = np.concatenate([[0], cut])
+    lens = np.diff(np.concatenate([starts, [len(lab)]]))
+    return pd.Series(lens).groupby(lab[starts]).mean()
