@@ -1,0 +1,171 @@
+"""The vision rows of Table 2 (paper §2.5, §4.1): every row that can run here, the others marked.
+
+Rows (validation macro-F1, marked ``val*`` as in the paper; with ``vision.eval_test`` the same
+heads are also scored on test-clip frames, marked ``test``):
+
+============================  =========  ==========================================  =============
+Model                         Input      trained on                                   needs
+============================  =========  ==========================================  =============
+SigLIP + Linear               768-d      probe frames of train clips                  siglip_dir
+SigLIP + MLP                  768-d      probe frames of train clips                  siglip_dir
+Fusion (SigLIP+kin)           781-d      fusion frames of train clips                 siglip_dir
+SmolVLM zero-shot             RGB        nothing (smoke test on smolvlm_frames)       smolvlm_dir
+HOG + Linear (offline)        HOG        probe frames of train clips                  nothing
+============================  =========  ==========================================  =============
+
+A row whose weights directory is absent is ``not run (weights not present: <dir>)``; one whose
+directory holds the wrong model or a broken file is ``not run (<one-line reason>)``. The HOG
+row needs no download and always runs, so the table always has a vision row measured here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from rugbot import paper
+from rugbot.params import Params
+from rugbot.taxonomy import NAMES
+from rugbot.vision import appearance, frames as F, heads as H, siglip, smolvlm
+from rugbot.vision.weights import WeightsError, WeightsMissing
+
+COLUMNS = ("Group", "Model", "Input", "Train windows", "F1", "Split", "Paper F1", "Status")
+GROUP = "Vision (Group C)"
+
+
+@dataclass
+class VisionResults:
+    table: pd.DataFrame                     # the Table 2 vision rows (COLUMNS)
+    notes: list[str] = field(default_factory=list)   # what ran, what did not and why, frame counts
+    answers: pd.DataFrame | None = None     # SmolVLM raw answers (None when it did not run)
+    frames: pd.DataFrame | None = None      # the sampled probe/fusion/test frames
+
+    def not_run(self) -> pd.DataFrame:
+        return self.table[~self.table["Status"].str.startswith("run")]
+
+
+def _row(model, inp, n_train, f1, split, paper_f1, status) -> dict:
+    return dict(zip(COLUMNS, (GROUP, model, inp, n_train, f1, split, paper_f1, status)))
+
+
+def _not_run(err: Exception) -> str:
+    if isinstance(err, WeightsMissing):
+        return f"not run (weights not present: {getattr(err, 'model_dir', '?')})"
+    return f"not run ({err})"
+
+
+def _eval_rows(model, inp, head_kind, vp, seed, X, ok, fr, mask, paper_key, status="run") -> list[dict]:
+    """Fit one head on the train rows of ``mask`` and score it on val (and test) rows."""
+    sel = mask & ok
+    tr = sel & (fr["split"] == "train").to_numpy()
+    y = fr["label"].to_numpy()
+    out = []
+    if tr.sum() == 0 or len(np.unique(y[tr])) < 2:
+        return [_row(model, inp, int(tr.sum()), np.nan, "val*", paper.TABLE2.get(paper_key, np.nan),
+                     "not run (fewer than two classes among the train frames)")]
+    head, converged = H.fit(H.head_from_params(head_kind, vp, seed), X[tr], y[tr], balanced=vp.balanced)
+    st = status if converged else f"{status} (solver did not converge)"
+    for split, marker in (("val", "val*"), ("test", "test")):
+        ev = sel & (fr["split"] == split).to_numpy()
+        if split == "test" and not vp.eval_test:
+            continue
+        out.append(_row(model, inp, int(tr.sum()), H.score(head, X[ev], y[ev]) if ev.any() else np.nan, marker,
+                        paper.TABLE2.get(paper_key, np.nan) if split == "val" else np.nan,
+                        st if ev.any() else f"not run (no decoded {split} frames)"))
+    return out
+
+
+def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True) -> VisionResults:
+    """Run every vision row that can run; see the module docstring."""
+    vp, seed = params.vision, params.seed
+    fr = F.sample_frames(frame_table, clips, vp.probe_frames, vp.fusion_frames, vp.eval_test)
+    probe, fusion = fr["probe"].to_numpy(), fr["fusion"].to_numpy()
+    counts = fr.groupby("split").size().to_dict()
+    sources = sorted(set(fr["source"])) if "source" in fr.columns else []
+    domain = "real (surrogate)" if sources == ["surrogate"] else "real"
+    notes = [f"Frames ({domain}): {int((probe & (fr['split'] != 'test')).sum())} probe and "
+             f"{int((fusion & (fr['split'] != 'test')).sum())} fusion frames evenly strided over the train+val clips"
+             + (f", {counts.get('test', 0)} test-clip frames at the same rate" if vp.eval_test else "")
+             + f" (by split: {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))})."]
+    rows: list[dict] = []
+
+    # SigLIP probes and fusion
+    sig_dir = F.resolve(vp.siglip_dir)
+    try:
+        emb = siglip.embeddings(sig_dir, fr, batch_size=vp.batch_size, progress=progress)
+        notes.append(f"SigLIP ({sig_dir}): {emb.X.shape[1]}-d embeddings, {'loaded from the cache' if emb.cached else 'computed'}; "
+                     f"{emb.report.line()}.")
+        d = emb.X.shape[1]
+        rows += _eval_rows("SigLIP + Linear", f"{d}-d", "linear", vp, seed, emb.X, emb.ok, fr, probe, "siglip_linear")
+        rows += _eval_rows("SigLIP + MLP", f"{d}-d", "mlp", vp, seed, emb.X, emb.ok, fr, probe, "siglip_mlp")
+        Xf = H.fuse(emb.X, F.kinematics(fr))
+        rows += _eval_rows("Fusion (SigLIP+kin)", f"{Xf.shape[1]}-d", "fusion", vp, seed, Xf, emb.ok, fr, fusion, "fusion")
+    except (WeightsMissing, WeightsError) as e:
+        status = _not_run(e)
+        notes.append(f"SigLIP rows not run: {e}. See the README (vision weights) for how to place them.")
+        for model, inp, key in (("SigLIP + Linear", "768-d", "siglip_linear"), ("SigLIP + MLP", "768-d", "siglip_mlp"),
+                                ("Fusion (SigLIP+kin)", "781-d", "fusion")):
+            rows.append(_row(model, inp, None, np.nan, "val*", paper.TABLE2[key], status))
+
+    # SmolVLM zero-shot smoke test
+    smoke_marker = f"val† ({vp.smolvlm_frames}-frame smoke test)" if vp.smolvlm_split == "val" else \
+        f"{vp.smolvlm_split}† ({vp.smolvlm_frames}-frame smoke test)"
+    vlm_dir = F.resolve(vp.smolvlm_dir)
+    answers_df = None
+    try:
+        smoke = F.smoke_frames(frame_table, clips, vp.smolvlm_frames, vp.smolvlm_split)
+        ans, rep = smolvlm.answers(vlm_dir, smoke, vp.smolvlm_max_new_tokens, progress=progress)
+        answers_df = answer_table(smoke, ans)
+        dec = answers_df[answers_df["decoded"]]
+        from rugbot.metrics import macro_f1
+        f1 = macro_f1(dec["label"].to_numpy(), dec["pred"].to_numpy()) if len(dec) else np.nan
+        unparsed = int((dec["pred"] < 0).sum())
+        notes.append(f"SmolVLM ({vlm_dir}): {len(dec)} frames answered, {unparsed} answer(s) unparseable "
+                     f"(counted wrong); {rep.line()}.")
+        rows.append(_row("SmolVLM zero-shot", "RGB", None, f1, smoke_marker, paper.TABLE2["smolvlm"], "run"))
+    except (WeightsMissing, WeightsError) as e:
+        notes.append(f"SmolVLM row not run: {e}. See the README (vision weights) for how to place them.")
+        rows.append(_row("SmolVLM zero-shot", "RGB", None, np.nan, smoke_marker, paper.TABLE2["smolvlm"], _not_run(e)))
+
+    # Offline appearance baseline (always runs)
+    hog = appearance.hog_features(fr, size=vp.hog_size, progress=progress)
+    notes.append(f"HOG + Linear (offline appearance baseline, not in the paper): {hog.X.shape[1]}-d HOG of "
+                 f"{vp.hog_size[0]}x{vp.hog_size[1]} grey frames; {hog.report.line()}.")
+    rows += _eval_rows("HOG + Linear (offline appearance)", f"HOG {hog.X.shape[1]}-d", "linear", vp, seed,
+                       hog.X, hog.ok, fr, probe, "", status="run (not in the paper)")
+
+    table = pd.DataFrame(rows, columns=list(COLUMNS))
+    table["Train windows"] = table["Train windows"].astype("Int64")
+    order = {"val*": 0, "test": 2}
+    table["_o"] = [order.get(s, 1) for s in table["Split"]]
+    table = table.sort_values("_o", kind="stable").drop(columns="_o").reset_index(drop=True)
+    return VisionResults(table=table, notes=notes, answers=answers_df, frames=fr)
+
+
+def answer_table(frames: pd.DataFrame, answers: list) -> pd.DataFrame:
+    """One row per smoke-test frame: clip, frame, true label, raw answer, parsed label (-1 = unparseable), correct."""
+    pred = [(-1 if (p := smolvlm.parse_answer(a)) is None else p) if a is not None else -1 for a in answers]
+    lab = frames["label"].to_numpy().astype(int)
+    return pd.DataFrame({
+        "clip": frames["episode"].to_numpy(), "frame": frames["frame"].to_numpy().astype(int),
+        "label": lab, "true": [NAMES[i] for i in lab],
+        "answer": answers, "pred": pred, "parsed": [NAMES[p] if p >= 0 else "(unparseable)" for p in pred],
+        "correct": np.asarray(pred) == lab, "decoded": [a is not None for a in answers],
+    })
+
+
+def table2_rows(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True) -> pd.DataFrame:
+    """The Table 2 vision rows as a DataFrame (``run(...).table``)."""
+    return run(params, frame_table, clips, progress=progress).table
+
+
+def smolvlm_answers(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True) -> pd.DataFrame | None:
+    """SmolVLM raw answers for display (cached; None when its weights are not present)."""
+    vp = params.vision
+    smoke = F.smoke_frames(frame_table, clips, vp.smolvlm_frames, vp.smolvlm_split)
+    try:
+        ans, _ = smolvlm.answers(F.resolve(vp.smolvlm_dir), smoke, vp.smolvlm_max_new_tokens, progress=progress)
+    except (WeightsMissing, WeightsError):   # run() says which and why
+        return None
+    return answer_table(smoke, ans)
