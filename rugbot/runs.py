@@ -37,7 +37,7 @@ from rugbot.cache import atomic_path, cache_dir
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
 from rugbot.params import MODELS, REGIMES, Params, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
-from rugbot.windows import Windows, from_frame_table
+from rugbot.windows import from_frame_table
 
 STORE_VERSION = 1   # bump when the meaning of a stored result changes
 
@@ -88,7 +88,8 @@ def _row_hashes(df: pd.DataFrame) -> np.ndarray:
     hit = _ROW_HASHES.get(id(df))
     if hit is not None and hit[0]() is df and len(hit[1]) == len(df):
         return hit[1]
-    h = pd.util.hash_pandas_object(df[list(FRAME_COLUMNS)], index=False).to_numpy()
+    cols = [c for c in FRAME_COLUMNS if c in df.columns]     # a broken table is refused later, by check_frame_table
+    h = pd.util.hash_pandas_object(df[cols], index=False).to_numpy()
     _ROW_HASHES[id(df)] = (weakref.ref(df, lambda _, i=id(df): _ROW_HASHES.pop(i, None)), h)
     return h
 

@@ -1,0 +1,120 @@
+"""Run store and regimes: cached results come back without retraining, a changed parameter
+reruns only what depends on it, bad input is refused before training, notebook 04 runs."""
+import numpy as np
+import pytest
+
+from rugbot import runs, toy
+from rugbot.features import FEATURE_NAMES, FrameTableError
+from rugbot.params import load
+
+
+@pytest.fixture
+def store(tmp_path, monkeypatch):
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+@pytest.fixture(scope="module")
+def table():
+    return toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=5)
+
+
+def quick(**train):
+    p = load("quick")
+    return p.model_copy(update={"train": p.train.model_copy(update={"epochs": 1, "max_train_windows": 500, "bootstrap": 50, **train})})
+
+
+def test_regimes_select_the_right_rows(table):
+    for regime, domains in (("mixed", {"sim", "real"}), ("real_only", {"real"}), ("synthetic_only", {"sim"})):
+        r = runs.regime_rows(table, regime)
+        assert set(table.loc[r["train"], "domain"]) == domains and set(table.loc[r["train"], "split"]) == {"train"}
+        assert set(table.loc[r["test"], "domain"]) == {"real"} and set(table.loc[r["test"], "split"]) == {"test"}
+        assert set(table.loc[r["val"], "split"]) == {"val"}
+
+
+def test_cached_result_is_returned_without_retraining(store, table, monkeypatch):
+    p = quick()
+    spec = runs.make_spec(p, table, "conv1d")
+    first = runs.run(spec, table, progress=False, threads=1)
+    assert not first.cached and runs.store_path(spec.key).exists()
+    assert first.train_windows == 500 and len(first.y_pred) == (table["split"] == "test").sum()
+    assert set(first.clips) == set(table.loc[table["split"] == "test", "episode"])
+    assert len(first.history["loss"]) == 1 and first.wall_s > 0 and first.versions["torch"]
+    monkeypatch.setattr(runs.models, "build", lambda *a, **k: pytest.fail("retrained a cached run"))
+    again = runs.run(runs.make_spec(p, table, "conv1d"), table, progress=False)
+    assert again.cached and again.key == first.key
+    assert np.array_equal(again.y_pred, first.y_pred) and again.state == first.state
+    monkeypatch.undo()
+    lo, hi = again.ci(50)
+    assert lo <= again.macro_f1 <= hi
+    # the stored weights rebuild the model and give the same predictions
+    rebuilt = again.model()
+    test = runs.datasets(spec, table)[2][0]
+    assert np.array_equal(rebuilt.predict(test), first.y_pred)
+
+
+def test_a_changed_parameter_reruns_only_what_depends_on_it(table):
+    base = quick()
+    more_epochs = quick(epochs=2)
+    for model, changes in (("transformer", True), ("conv1d", True), ("logreg_window", False), ("logreg_frame", False)):
+        a, b = runs.make_spec(base, table, model), runs.make_spec(more_epochs, table, model)
+        assert (a.key != b.key) == changes, model
+    # centre-token-only touches only the Transformer; the window width not the per-frame LogReg
+    ct = quick(center_token_only=True)
+    assert runs.make_spec(ct, table, "transformer").key != runs.make_spec(base, table, "transformer").key
+    assert runs.make_spec(ct, table, "lstm").key == runs.make_spec(base, table, "lstm").key
+    w9 = base.model_copy(update={"windows": base.windows.model_copy(update={"width": 9})})
+    assert runs.make_spec(w9, table, "logreg_frame").key == runs.make_spec(base, table, "logreg_frame").key
+    assert runs.make_spec(w9, table, "logreg_window").key != runs.make_spec(base, table, "logreg_window").key
+    # seeds, regimes, ablations and new data all make new runs; the same request is the same run
+    t = runs.make_spec(base, table, "transformer")
+    assert t.key == runs.make_spec(base, table, "transformer", "mixed", "full", base.train.seeds[0]).key
+    assert len({t.key, runs.make_spec(base, table, "transformer", seed=1).key,
+                runs.make_spec(base, table, "transformer", "real_only").key,
+                runs.make_spec(base, table, "transformer", ablation="no_arm_joints").key}) == 4
+    changed = table.copy()
+    changed.loc[changed.index[-1], "hook_x"] += 0.5                       # one real test value
+    assert runs.make_spec(base, changed, "transformer").key != t.key
+    sim_changed = table.copy()
+    sim_changed.loc[0, "hook_x"] += 0.5                                    # a sim row: real_only unaffected
+    assert runs.make_spec(base, sim_changed, "transformer", "real_only").key == runs.make_spec(base, table, "transformer", "real_only").key
+
+
+def test_ablation_mask_applies_to_train_and_test(table):
+    spec = runs.make_spec(quick(), table, "transformer", ablation="no_arm_joints")
+    (xtr, _, _), _, (xte, _, _) = runs.datasets(spec, table)
+    j = [FEATURE_NAMES.index(c) for c in FEATURE_NAMES if c.startswith("j")]
+    assert (xtr.batch(np.arange(len(xtr)))[..., j] == 0).all() and (xte.batch(np.arange(len(xte)))[..., j] == 0).all()
+    assert (xtr.batch(np.arange(len(xtr)))[..., 0] != 0).any()
+
+
+@pytest.mark.parametrize("breakage, message", [
+    (lambda d: d.assign(hook_vx=d["hook_vx"].where(d.index != 7, np.nan)), "non-finite feature value.*hook_vx.*frame 7"),
+    (lambda d: d.drop(columns=["j4_wrist_roll"]), "missing column.*j4_wrist_roll"),
+    (lambda d: d.assign(extra=1.0), "20 columns, expected 19"),
+    (lambda d: d.assign(label=d["label"].where(d.index != 3, 7)), "label 7 outside 0..6"),
+    (lambda d: d[d["split"] != "test"], "the test split is empty"),
+    (lambda d: d.assign(label=d["label"].where(~((d["domain"] == "real") & (d["split"] == "train") & (d["label"] == 4)), 3)),
+     "regime real_only: class\\(es\\) BEAT missing from the training rows \\(real train\\)"),
+])
+def test_bad_input_refused_before_training(store, table, breakage, message, monkeypatch):
+    bad = breakage(table.copy()).reset_index(drop=True)
+    monkeypatch.setattr(runs.models, "build", lambda *a, **k: pytest.fail("training started on bad input"))
+    with pytest.raises(FrameTableError, match=message) as e:
+        runs.run_many([runs.make_spec(quick(), bad, "transformer", "real_only" if "BEAT" in message else "mixed")], bad, progress=False)
+    assert str(e.value).startswith("frame table") and "\n" not in str(e.value)
+
+
+def test_run_many_one_run_per_core_matches_sequential(tmp_path, monkeypatch, table):
+    p = quick()
+    specs = [runs.make_spec(p, table, "conv1d", seed=s) for s in (0, 1)]
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "a"))
+    par = runs.run_many(specs, table, workers=2, progress=False)
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "b"))
+    seq = runs.run_many(specs, table, workers=1, progress=False, threads=1)
+    assert [r.key for r in par] == [s.key for s in specs]
+    for a, b in zip(par, seq):
+        assert np.array_equal(a.y_pred, b.y_pred) and a.history["loss"] == b.history["loss"]
+    assert par[0].macro_f1 != par[1].macro_f1 or par[0].history["loss"] != par[1].history["loss"]
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "a"))
+    assert all(r.cached for r in runs.run_many(specs, table, workers=2, progress=False))
