@@ -95,7 +95,7 @@ class Human:
     left_hand_tape_cover: float = 0.5  # fraction of PULL/BEAT time the left hand pinches the tufts near the tip
 
 
-SURROGATE_VERSION = 1  # bump when the rendering code changes in a way that changes the pixels
+SURROGATE_VERSION = 2  # bump when the rendering code changes in a way that changes the pixels
 
 
 # ---------------------------------------------------------------------------------------------
@@ -524,41 +524,112 @@ def _hook_rotation(az: float, el: float, roll: float) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
+class Stage:
+    """The composed scene, a renderer and setters for the moving parts (hook, hands, yarn, tufts)."""
+
+    AWAY = np.array([0.05, -0.06, 0.05])  # where the right hand hovers when it does not hold the hook
+
+    def __init__(self, rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_ids,
+                 rig: Rig = Rig(), scene: Scene = Scene()):
+        import mujoco
+
+        self.mj, self.rp, self.wp, self.rig, self.scene = mujoco, rp, wp, rig, scene
+        self.model = build_model(rp, wp, dictionary, marker_ids, rig, scene)
+        self.data = mujoco.MjData(self.model)
+        self.cam = Camera(rp.width, rp.height, scene)
+        self.warp = Warp(wp)
+        m = self.model
+        self.bid = {m.body(i).name: m.body_mocapid[i] for i in range(m.nbody) if m.body_mocapid[i] >= 0}
+        self.gid = {m.geom(i).name: i for i in range(m.ngeom) if m.geom(i).name}
+        self.renderer = mujoco.Renderer(m, rp.height, rp.width)
+
+    def _seg(self, nm, a, b):
+        m = self.bid[nm]
+        self.data.mocap_pos[m] = 0.5 * (a + b)
+        self.data.mocap_quat[m] = _quat_z_to(b - a)
+        self.model.geom_size[self.gid[nm], 1] = max(0.5 * np.linalg.norm(b - a), 1e-4)
+
+    def pose(self, tip, az, el, roll, held=1.0, finger_over_fins=0.0, left_hand=None, yarn_to=None, tied=()):
+        """Place everything for one frame. ``held`` 0..1 blends the right hand from hovering to gripping."""
+        rig, d = self.rig, self.data
+        tip = np.asarray(tip, dtype=np.float64)
+        # a hook lying on the table is nearly flat (4 deg: its handle is thicker than the tip)
+        R = _hook_rotation(az, held * el + (1 - held) * math.radians(4.0), roll)
+        q = np.zeros(4)
+        self.mj.mju_mat2Quat(q, R.ravel())
+        d.mocap_pos[self.bid["hook"]], d.mocap_quat[self.bid["hook"]] = tip, q
+        ax, up = R[:, 0], np.array([0.0, 0.0, 1.0])
+        side = np.cross(up, ax)
+        side /= np.linalg.norm(side) + 1e-12
+        # right hand: palm over the handle, three fingers pinching the shaft behind the fins;
+        # the index finger slides forward over the fins while ``finger_over_fins`` is up
+        off = (1 - held) * self.AWAY
+        grip = tip + ax * (rig.shaft_length + 0.035) + up * 0.022 + off
+        d.mocap_pos[self.bid["r_palm"]], d.mocap_quat[self.bid["r_palm"]] = grip, q
+        reach = rig.fin_span[1] + 0.012 - finger_over_fins * (rig.fin_span[1] - rig.fin_span[0] + 0.004)
+        base = grip - ax * 0.030 - up * 0.010
+        self._seg("r_index", base + side * 0.004, tip + ax * reach + up * (rig.shaft_radius + 0.0085) + side * 0.002 + off)
+        self._seg("r_thumb", base - side * 0.012, tip + ax * (rig.fin_span[1] + 0.020) - side * 0.009 + off)
+        self._seg("r_middle", base + side * 0.014 - up * 0.005, tip + ax * (rig.shaft_length - 0.002) + side * 0.011 - up * 0.004 + off)
+        # left hand (holds the yarn); off the table unless given
+        lh = np.array([0.3, -0.3, 0.05]) if left_hand is None else np.asarray(left_hand, dtype=np.float64)
+        d.mocap_pos[self.bid["l_palm"]] = lh
+        d.mocap_quat[self.bid["l_palm"]] = [math.cos(0.3), 0, 0, math.sin(0.3)]
+        for fi, nm in enumerate(("l_index", "l_thumb", "l_middle", "l_ring")):
+            ang = math.radians(-10 + 25 * fi)
+            dv = np.array([math.cos(ang), math.sin(ang) * 0.6 - 0.3, -0.2])
+            self._seg(nm, lh + dv * 0.02, lh + dv * 0.055)
+        # yarn: a strand from the left hand's fingers to ``yarn_to`` (hidden under the table if None)
+        a0 = lh + np.array([0.04, 0.0, -0.02])
+        end = a0 + np.array([0, 0, -1.0]) if yarn_to is None else np.asarray(yarn_to, dtype=np.float64)
+        mid = 0.5 * (a0 + end) + np.array([0, -0.01, -0.01])
+        ts = np.linspace(0, 1, N_YARN_SEG + 1)[:, None]
+        pts = (1 - ts) ** 2 * a0 + 2 * (1 - ts) * ts * mid + ts ** 2 * end
+        for i in range(N_YARN_SEG):
+            self._seg(f"yarn{i}", pts[i], pts[i + 1])
+        for i in range(self.wp.n_pairs):
+            self.model.geom_pos[self.gid[f"tuft{i}"], 2] = 0.006 if i in tied else -0.5
+        return self.cam.project(tip)
+
+    def render(self) -> np.ndarray:
+        """The current frame, BGR uint8 (OpenCV order)."""
+        self.mj.mj_forward(self.model, self.data)
+        self.renderer.update_scene(self.data, camera="overhead")
+        return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
+
+    def close(self):
+        self.renderer.close()
+
+
+def render_still(p: Params, tip_norm=(0.5, 0.5), tip_z: float = 0.015, az_deg: float = -50.0, el_deg: float = 30.0,
+                 roll_deg: float = 0.0, finger_over_fins: float = 0.0, left_hand=None) -> tuple[np.ndarray, np.ndarray]:
+    """One frame of the surrogate scene with the hook tip at a known place -> (BGR image, true tip pixel)."""
+    st = Stage(p.recordings, p.warp, p.tracking.aruco_dictionary, p.tracking.marker_ids)
+    try:
+        tip = np.array([*Warp(p.warp).from_norm(*tip_norm), tip_z], dtype=np.float64)
+        uv = st.pose(tip, math.radians(az_deg), math.radians(el_deg), math.radians(roll_deg),
+                     finger_over_fins=finger_over_fins, left_hand=left_hand)
+        return st.render(), uv
+    finally:
+        st.close()
+
+
 def render_clip(job: dict) -> dict:
     """Render one clip to ``job['dir']``: video, boundary file, truth sidecar. Returns its paths."""
-    import mujoco
-
     p = Params.model_validate(job["params"])
     rp, wp, tp = p.recordings, p.warp, p.tracking
     name, out = job["name"], Path(job["dir"])
     rng = np.random.default_rng(job["seed"])
-    rig, scene, human = Rig(), Scene(), Human()
+    human, scene = Human(), Scene()
     demo = Demonstrator(rp, wp, rng, human, scene)
     segs, n_knots = demo.timeline()
     n = int(math.ceil(segs[-1].t1 * rp.fps))
     tip, roll, az, el, labels = demo.poses(segs, n)
     occ = demo.occlusion(n)
-    model = build_model(rp, wp, tp.aruco_dictionary, tp.marker_ids, rig, scene)
-    data = mujoco.MjData(model)
-    cam = Camera(rp.width, rp.height, scene)
-    bid = {model.body(i).name: model.body_mocapid[i] for i in range(model.nbody) if model.body_mocapid[i] >= 0}
-    gid = {model.geom(i).name: i for i in range(model.ngeom) if model.geom(i).name}
-    tuft_z = 0.006
     warp = Warp(wp)
-    renderer = mujoco.Renderer(model, rp.height, rp.width)
-
-    def seg_put(nm, a, b):
-        m = bid[nm]
-        data.mocap_pos[m] = 0.5 * (a + b)
-        data.mocap_quat[m] = _quat_z_to(b - a)
-        model.geom_size[gid[nm], 1] = max(0.5 * np.linalg.norm(b - a), 1e-4)
-
-    # pair knotted at each frame (for the tufts and the yarn's anchor)
-    seg_pair, pair = [], None
-    # which pair each segment works on: follows the ADVANCE steps from the first pair
-    first_pair = int(np.argmin(np.abs(warp.pair_centres_m - tip[min(n - 1, int(segs[0].t1 * rp.fps))][0])))
-    pair = first_pair
-    tied_at = {}
+    # the pair each segment works on (follows the ADVANCE steps from the first pair), and when each knot is tied
+    pair = int(np.argmin(np.abs(warp.pair_centres_m - tip[min(n - 1, int(segs[0].t1 * rp.fps))][0])))
+    seg_pair, tied_at = [], {}
     for s in segs:
         seg_pair.append(pair)
         if s.label == SubAction.PULL:
@@ -566,82 +637,43 @@ def render_clip(job: dict) -> dict:
         if s.label == SubAction.ADVANCE:
             pair = min(pair + 1, wp.n_pairs - 1)
     seg_end = np.array([s.t1 for s in segs])
+    t = np.arange(n) / rp.fps
+    si_of = np.minimum(np.searchsorted(seg_end, t, side="right"), len(segs) - 1)
+    # held: 0 while the hook lies on the table (before the hand takes it, after it puts it down)
+    held_raw = np.ones(n)
+    for k in range(n):
+        sg = segs[si_of[k]]
+        if (sg.label == SubAction.GRASP and si_of[k] == 0 and t[k] < sg.t1 * 0.35) or \
+                (sg.label == SubAction.RESET and t[k] > sg.t0 + 0.8 * (sg.t1 - sg.t0)):
+            held_raw[k] = 0.0
+    kk = max(1, int(0.15 * rp.fps))
+    held = np.convolve(np.pad(held_raw, kk, mode="edge"), np.ones(2 * kk + 1) / (2 * kk + 1), mode="valid")
+    lh_cover = np.random.default_rng(job["seed"] + 7).random(len(segs)) < human.left_hand_tape_cover
+    stage = Stage(rp, wp, tp.aruco_dictionary, tp.marker_ids, Rig(), scene)
     truth = np.zeros((n, 2))
     video = out / f"{name}.mp4"
-    with atomic_path(video) as tmp:
-        vw = cv2.VideoWriter(str(tmp) + ".mp4", cv2.VideoWriter_fourcc(*"mp4v"), rp.fps, (rp.width, rp.height))
-        if not vw.isOpened():
-            raise RuntimeError(f"{video}: cv2.VideoWriter could not open an mp4v writer")
-        lh_rng = np.random.default_rng(job["seed"] + 7)
-        lh_cover = lh_rng.random(len(segs)) < human.left_hand_tape_cover
-        # held: 0 while the hook lies on the table (before the hand takes it, after it puts it down)
-        held_raw = np.ones(n)
-        for k in range(n):
-            tk = k / rp.fps
-            si = min(int(np.searchsorted(seg_end, tk, side="right")), len(segs) - 1)
-            if (segs[si].label == SubAction.GRASP and si == 0 and tk < segs[0].t1 * 0.35) or \
-                    (segs[si].label == SubAction.RESET and tk > segs[si].t0 + 0.8 * (segs[si].t1 - segs[si].t0)):
-                held_raw[k] = 0.0
-        kk = max(1, int(0.15 * rp.fps))
-        held_s = np.convolve(np.pad(held_raw, kk, mode="edge"), np.ones(2 * kk + 1) / (2 * kk + 1), mode="valid")
-        away = np.array([0.05, -0.06, 0.05])
-        for k in range(n):
-            tk = k / rp.fps
-            si = min(int(np.searchsorted(seg_end, tk, side="right")), len(segs) - 1)
-            lab, pr = segs[si].label, seg_pair[si]
-            hk = float(held_s[k])
-            # a hook lying on the table is nearly flat (4 deg: its handle is thicker than the tip)
-            R = _hook_rotation(az[k], hk * el[k] + (1 - hk) * math.radians(4.0), roll[k])
-            hm = bid["hook"]
-            data.mocap_pos[hm] = tip[k]
-            q = np.zeros(4)
-            mujoco.mju_mat2Quat(q, R.ravel())
-            data.mocap_quat[hm] = q
-            ax, up = R[:, 0], np.array([0.0, 0.0, 1.0])
-            side = np.cross(up, ax)
-            side /= np.linalg.norm(side) + 1e-12
-            # right hand: palm over the handle, fingers pinching the shaft behind the fins
-            grip = tip[k] + ax * (rig.shaft_length + 0.035) + up * 0.022
-            off = (1 - hk) * away  # reaching for / leaving the hook: the hand hovers off to the near right
-            grip = grip + off
-            data.mocap_pos[bid["r_palm"]] = grip
-            data.mocap_quat[bid["r_palm"]] = q
-            reach = rig.fin_span[1] + 0.012 - occ[k] * (rig.fin_span[1] - rig.fin_span[0] + 0.004)
-            base = grip - ax * 0.030 - up * 0.010
-            seg_put("r_index", base + side * 0.004, tip[k] + ax * reach + up * (rig.shaft_radius + 0.0085) + side * 0.002 + off)
-            seg_put("r_thumb", base - side * 0.012, tip[k] + ax * (rig.fin_span[1] + 0.020) - side * 0.009 + off)
-            seg_put("r_middle", base + side * 0.014 - up * 0.005, tip[k] + ax * (rig.shaft_length - 0.002) + side * 0.011 - up * 0.004 + off)
-            # left hand: holds the yarn to the left of the pair; pinches the tufts near the tip while pulling
-            c = warp.pair_centres_m[pr]
-            lh = np.array([c - 0.060, self_y(warp) - 0.045, 0.030])
-            if lab in (SubAction.PULL, SubAction.BEAT) and lh_cover[si]:
-                f = min(1.0, (tk - segs[si].t0) / max(0.3 * (segs[si].t1 - segs[si].t0), 1e-6))
-                lh = (1 - f) * lh + f * (tip[k] + np.array([-0.030, 0.004, 0.028]))
-            data.mocap_pos[bid["l_palm"]] = lh
-            data.mocap_quat[bid["l_palm"]] = [math.cos(0.3), 0, 0, math.sin(0.3)]
-            for fi, nm in enumerate(("l_index", "l_thumb", "l_middle", "l_ring")):
-                ang = math.radians(-10 + 25 * fi)
-                d = np.array([math.cos(ang), math.sin(ang) * 0.6 - 0.3, -0.2])
-                seg_put(nm, lh + d * 0.02, lh + d * 0.055)
-            # yarn: from the left hand's fingers to the hook (loops) or to the knot
-            knot = np.array([c, warp.knot_row_y_m, scene.thread_z])
-            end = tip[k] if lab in (SubAction.LOOP_R, SubAction.LOOP_L) else knot
-            a0 = lh + np.array([0.04, 0.0, -0.02])
-            mid = 0.5 * (a0 + end) + np.array([0, -0.01, -0.01])
-            ts = np.linspace(0, 1, N_YARN_SEG + 1)[:, None]
-            pts = (1 - ts) ** 2 * a0 + 2 * (1 - ts) * ts * mid + ts ** 2 * end
-            for i in range(N_YARN_SEG):
-                seg_put(f"yarn{i}", pts[i], pts[i + 1])
-            for i in range(wp.n_pairs):
-                model.geom_pos[gid[f"tuft{i}"], 2] = tuft_z if tk >= tied_at.get(i, np.inf) else -0.5
-            mujoco.mj_forward(model, data)
-            renderer.update_scene(data, camera="overhead")
-            frame = renderer.render()
-            vw.write(np.ascontiguousarray(frame[:, :, ::-1]))
-            truth[k] = cam.project(tip[k])
-        vw.release()
-        os.replace(str(tmp) + ".mp4", tmp)
-    renderer.close()
+    try:
+        with atomic_path(video) as tmp:
+            vw = cv2.VideoWriter(str(tmp) + ".mp4", cv2.VideoWriter_fourcc(*"mp4v"), rp.fps, (rp.width, rp.height))
+            if not vw.isOpened():
+                raise RuntimeError(f"{video}: cv2.VideoWriter could not open an mp4v writer")
+            for k in range(n):
+                sg, pr = segs[si_of[k]], seg_pair[si_of[k]]
+                c = warp.pair_centres_m[pr]
+                # left hand: holds the yarn left of the pair; pinches the tufts near the tip while pulling / beating
+                lh = np.array([c - 0.060, warp.knot_row_y_m - 0.045, 0.030])
+                if sg.label in (SubAction.PULL, SubAction.BEAT) and lh_cover[si_of[k]]:
+                    f = min(1.0, (t[k] - sg.t0) / max(0.3 * (sg.t1 - sg.t0), 1e-6))
+                    lh = (1 - f) * lh + f * (tip[k] + np.array([-0.030, 0.004, 0.028]))
+                knot = np.array([c, warp.knot_row_y_m, scene.thread_z])
+                yarn_to = tip[k] if sg.label in (SubAction.LOOP_R, SubAction.LOOP_L) else knot
+                tied = {i for i, tt in tied_at.items() if t[k] >= tt}
+                truth[k] = stage.pose(tip[k], az[k], el[k], roll[k], float(held[k]), float(occ[k]), lh, yarn_to, tied)
+                vw.write(stage.render())
+            vw.release()
+            os.replace(str(tmp) + ".mp4", tmp)
+    finally:
+        stage.close()
     rows = annotate(labels, rng, rp.surrogate.annotator_jitter_frames)
     from rugbot.recordings.labels import write_boundaries
     write_boundaries(out / f"{name}.labels.csv", name, rows)
@@ -652,10 +684,6 @@ def render_clip(job: dict) -> dict:
         tdf.to_csv(tmp, index=False, float_format="%.4f")
     return {"name": name, "video": str(video), "labels": str(out / f"{name}.labels.csv"),
             "truth": str(out / f"{name}.truth.csv"), "frames": n, "knots": n_knots}
-
-
-def self_y(warp: Warp) -> float:
-    return warp.knot_row_y_m
 
 
 def surrogate_key(p: Params) -> str:

@@ -102,10 +102,11 @@ def load_calibration(path: str | Path) -> Calibration:
     except (TypeError, ValueError):
         raise CalibrationError(f"{path}: warp_box_px: must be four [x, y] corners (TL, TR, BR, BL)") from None
     # a convex quadrilateral in clockwise image order (TL, TR, BR, BL), with real area
-    cross = [np.cross(box[(i + 1) % 4] - box[i], box[(i + 2) % 4] - box[(i + 1) % 4]) for i in range(4)]
+    x2 = lambda a, b: float(a[0] * b[1] - a[1] * b[0])
+    cross = [x2(box[(i + 1) % 4] - box[i], box[(i + 2) % 4] - box[(i + 1) % 4]) for i in range(4)]
     if not all(c > 0 for c in cross):
         raise CalibrationError(f"{path}: warp_box_px: corners must form a convex box in the order top-left, top-right, bottom-right, bottom-left")
-    area = 0.5 * abs(np.cross(box[2] - box[0], box[3] - box[1]))
+    area = 0.5 * abs(x2(box[2] - box[0], box[3] - box[1]))
     if area < 100:
         raise CalibrationError(f"{path}: warp_box_px: box area {area:.0f} px^2 is too small")
     rig = need(raw, "rig", "")
