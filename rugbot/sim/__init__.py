@@ -6,9 +6,10 @@ Public API::
     rugbot.sim.validation_report(params)      -> DataFrame     # every attempt, with rejection reasons
     rugbot.sim.validation_counts(report)      -> DataFrame     # accepted / rejected per reason
     rugbot.sim.class_counts(df)               -> DataFrame     # frames per class
+    rugbot.sim.replay(params, index)          -> Episode       # one accepted episode again (for figures)
 
 Modules: :mod:`.scene` (MjSpec composition, overhead camera), :mod:`.ik`, :mod:`.primitives`,
-:mod:`.episode` (plan, simulate, record, validate), :mod:`.dataset`, :mod:`.yarn` and
+:mod:`.episode` (plan, simulate, record, validate), :mod:`.table` (the dataset), :mod:`.yarn` and
 :mod:`.render` (Figure 5 and the feature trace; rendering is never needed for the features).
 """
 import os as _os
@@ -16,7 +17,7 @@ import os as _os
 _os.environ.setdefault("MUJOCO_GL", "osmesa")
 _os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
-from rugbot.sim.dataset import (CODE_VERSION, SimDatasetError, class_counts, dataset,  # noqa: E402
+from rugbot.sim.table import (CODE_VERSION, SimDatasetError, class_counts, dataset, replay,  # noqa: E402
                                 validation_counts, validation_report)
 
-__all__ = ["CODE_VERSION", "SimDatasetError", "class_counts", "dataset", "validation_counts", "validation_report"]
+__all__ = ["CODE_VERSION", "SimDatasetError", "class_counts", "dataset", "replay", "validation_counts", "validation_report"]

@@ -88,7 +88,7 @@ class Renderer:
         return self.r.render().copy()
 
 
-def closeup_camera(lookat, distance=0.085, azimuth=-62.0, elevation=-32.0) -> mujoco.MjvCamera:
+def closeup_camera(lookat, distance=0.07, azimuth=-68.0, elevation=-33.0) -> mujoco.MjvCamera:
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.lookat[:] = lookat
@@ -112,7 +112,8 @@ def figure5(ctx: Context, ep: Episode, width: int = 640, height: int = 480):
         for f, lab in ((f_lr, "LOOP_R"), (f_ll, "LOOP_L"), (f_pl, "PULL")):
             seg = ep.segments[frame_state(ep, f)[0]]
             c = float(w.pair_centres_m[seg.pair])
-            look = np.array([c, yk - (0.012 if lab == "PULL" else 0.0), zw + 0.004])
+            dx = {"LOOP_R": 0.5, "LOOP_L": -0.5, "PULL": 0.0}[lab] * w.p.thread_gap_m
+            look = np.array([c + dx, yk - (0.012 if lab == "PULL" else 0.0), zw + 0.003])
             close.append((rend.frame(ep, f, closeup_camera(look)), lab, f))
     finally:
         rend.close()
@@ -136,12 +137,14 @@ def figure5(ctx: Context, ep: Episode, width: int = 640, height: int = 480):
     for k, (img, lab, f) in enumerate(close):
         ax = fig.add_subplot(gs[1, 2 * k:2 * k + 2])
         ax.imshow(img)
-        ax.set_title(f"Close-up: {lab}, frame {f}", fontsize=10)
+        ax.set_title(f"Close-up: {lab} (frame {f})", fontsize=10)
     for a in fig.axes:
         a.set_xticks([])
         a.set_yticks([])
     fig.suptitle(f"MuJoCo simulation (episode {ep.index}, {len(ep.table)} frames): SO-101 + hook end-effector, "
                  "warp frame and scripted yarn", fontsize=11, y=0.995)
+    fig.text(0.5, 0.005, "Close-ups look from beyond the warp toward the weaver (the weaver's right is on the image left); "
+             "previous rows of pile lie below the knot row.", ha="center", fontsize=8.5, color="0.3")
     return fig
 
 
@@ -171,6 +174,7 @@ def trace_figure(ep: Episode, title: str = ""):
         for a in cut:
             ax.axvline(a - 0.5, color="0.85", lw=0.5, zorder=0)
     axes[-1].set_xlabel("frame (20 fps)")
+    axes[-1].set_xlim(-0.5, len(t) - 0.5)
     handles = [Patch(color=COLOURS[i], label=NAMES[i]) for i in range(len(NAMES))]
     fig.legend(handles=handles, loc="upper center", ncol=7, fontsize=8, frameon=False, bbox_to_anchor=(0.5, 1.0))
     fig.suptitle(title or f"Synthetic episode {ep.index}: the 13 features and their FSM labels", y=1.03, fontsize=11)

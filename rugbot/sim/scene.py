@@ -51,7 +51,7 @@ HOOK_X = -0.0145      # hook shaft axis in the gripper body frame (outside the f
 HOOK_TOP_Z = -0.060   # shaft upper end (gripper body z; the jaws point along -z)
 HOOK_TIP_Z = -0.152   # shaft tip: 5.4 cm past the jaw tips (gripperframe z = -0.098)
 HOOK_RADIUS = 0.0022
-WIDE_CAM_POS = (0.40, -0.46, 0.34)   # figure camera: in front of and to the right of the arm
+WIDE_CAM_POS = (0.36, -0.44, 0.30)   # figure camera: in front of and to the right of the arm
 
 
 def so101_xml() -> Path:
@@ -170,6 +170,8 @@ def build_spec(params: Params) -> mujoco.MjSpec:
                         objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
 
     wb = spec.worldbody
+    spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX, builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT,
+                     rgb1=[0.92, 0.93, 0.95], rgb2=[0.55, 0.60, 0.68], width=64, height=256)
     # Table and lights.
     _add_box(wb, "table", (0, -0.05, -0.01), (0.42, 0.34, 0.01), (0.58, 0.45, 0.33, 1))
     wb.add_light(name="key", pos=[0.25, -0.35, 0.9], dir=[-0.25, 0.35, -0.9], diffuse=[0.7, 0.7, 0.7],
@@ -205,7 +207,7 @@ def build_spec(params: Params) -> mujoco.MjSpec:
 
     # Cameras: the overhead camera (identity orientation looks straight down, image up = +y).
     wb.add_camera(name="overhead", pos=[0, 0, WARP_Z + CAM_HEIGHT], quat=[1, 0, 0, 0], fovy=CAM_FOVY)
-    wb.add_camera(name="wide", pos=list(WIDE_CAM_POS), xyaxes=look_at(WIDE_CAM_POS, (0, -0.03, WARP_Z)), fovy=42)
+    wb.add_camera(name="wide", pos=list(WIDE_CAM_POS), xyaxes=look_at(WIDE_CAM_POS, (-0.02, -0.09, WARP_Z + 0.04)), fovy=45)
     return spec
 
 

@@ -149,6 +149,17 @@ def validation_report(params: Params, progress: bool = True) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["episode", "attempt", "accepted", "category", "reason", "frames"])
 
 
+def replay(params: Params, index: int, ctx=None):
+    """The accepted :class:`~rugbot.sim.episode.Episode` ``index`` of the cached dataset, re-simulated
+    (deterministic: its table equals that episode's rows of :func:`dataset`), for figures."""
+    from rugbot.sim.episode import Context, run
+    rep = validation_report(params, progress=False)
+    ok = rep[(rep["episode"] == episode_id(index)) & rep["accepted"]]
+    if ok.empty:
+        raise KeyError(f"sim: episode {episode_id(index)} is not in the dataset (sim.episodes = {params.sim.episodes})")
+    return run(ctx or Context(params), index, int(ok["attempt"].iloc[0]))
+
+
 def validation_counts(report: pd.DataFrame) -> pd.DataFrame:
     """One row per outcome: accepted episodes, then each rejection category with its count."""
     acc = report[report["accepted"]]
