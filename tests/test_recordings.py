@@ -1,0 +1,251 @@
+"""Real-domain clips: boundary files, the labelling tool, the surrogate demonstrator, ingestion, notebook 02."""
+import os
+import shutil
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from rugbot import features, params, recordings
+from rugbot.labelling import LabelSession
+from rugbot.recordings import surrogate
+from rugbot.recordings.labels import LabelError, frame_labels, read_boundaries, write_boundaries
+from rugbot.taxonomy import SubAction, is_allowed
+from rugbot.warp import Warp
+
+P = params.load("quick")
+
+
+# ---------------------------------------------------------------------------------------------
+# boundary files
+# ---------------------------------------------------------------------------------------------
+def _file(tmp_path, body, name="c.labels.csv"):
+    f = tmp_path / name
+    f.write_text("clip,start_frame,end_frame,label\n" + body)
+    return f
+
+
+def test_boundary_file_round_trip(tmp_path):
+    rows = [(0, 9, 0), (10, 19, 1), (20, 24, 1), (25, 39, 2)]   # a loop tied twice: same label twice
+    f = write_boundaries(tmp_path / "c.labels.csv", "c", rows)
+    assert read_boundaries(f, n_frames=40, clip="c") == rows
+    lab = frame_labels(rows)
+    assert len(lab) == 40 and lab[0] == 0 and lab[39] == 2
+    # names, abbreviations and ids are all accepted
+    assert read_boundaries(_file(tmp_path, "c,0,4,LR\nc,5,9,2\n", "d.csv"), 10)[0][2] == SubAction.LOOP_R
+
+
+@pytest.mark.parametrize("body,n,msg", [
+    ("c,0,9,GRASP\nc,8,19,LOOP_R\n", 20, "row 2: frames 8..19 overlap the previous row (which ends at 9)"),
+    ("c,0,9,GRASP\nc,12,19,LOOP_R\n", 20, "row 2: gap: frames 10..11 have no label"),
+    ("c,3,19,GRASP\n", 20, "row 1: gap: frames 0..2"),
+    ("c,0,9,GRASP\nc,10,19,KNOT\n", 20, "row 2: unknown label 'KNOT'"),
+    ("c,0,9,GRASP\nc,10,25,LOOP_R\n", 20, "row 2: end_frame 25 is past the clip end (the clip has 20 frames"),
+    ("c,0,9,GRASP\nc,10,15,LOOP_R\n", 20, "row 2: gap: frames 16..19 at the clip end"),
+    ("c,0,x,GRASP\n", 20, "row 1: start_frame/end_frame must be integers"),
+    ("c,0,9\n", 20, "row 1: expected 4 fields"),
+    ("c,9,3,GRASP\n", 20, "row 1: need 0 <= start_frame <= end_frame"),
+    ("other,0,19,GRASP\n", 20, "row 1: clip 'other' does not match the video 'c'"),
+])
+def test_label_loader_refuses_each_malformed_case_naming_file_and_row(tmp_path, body, n, msg):
+    f = _file(tmp_path, body)
+    with pytest.raises(LabelError) as e:
+        read_boundaries(f, n_frames=n, clip="c")
+    assert str(e.value).startswith(str(f)) and msg in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_label_loader_refuses_missing_empty_and_bad_header(tmp_path):
+    for f, msg in ((tmp_path / "nope.csv", "not found"), (_file(tmp_path, "", "e.csv"), "no rows"),):
+        with pytest.raises(LabelError, match=msg):
+            read_boundaries(f, 10)
+    bad = tmp_path / "h.csv"
+    bad.write_text("clip,start,end,label\nc,0,9,GRASP\n")
+    with pytest.raises(LabelError, match="h.csv: header"):
+        read_boundaries(bad, 10)
+
+
+def test_labelling_session_marks_boundaries_and_saves_a_file_the_loader_accepts(tmp_path):
+    s = LabelSession("c", 30)
+    s.mark(5, "LOOP_R")
+    with pytest.raises(LabelError, match="frames 0..4 have no label"):
+        s.save(tmp_path / "c.labels.csv")
+    s.mark(0, SubAction.GRASP)
+    s.mark(12, "LL")
+    s.mark(20, 3)
+    s.mark(25, "PULL")
+    s.unmark(25)
+    assert s.label_at(4) == 0 and s.label_at(11) == 1 and s.label_at(29) == 3
+    f = s.save(tmp_path / "c.labels.csv")
+    assert read_boundaries(f, 30, "c") == [(0, 4, 0), (5, 11, 1), (12, 19, 2), (20, 29, 3)]
+    again = LabelSession.from_file(f, "c", 30)
+    assert again.rows() == s.rows()
+    with pytest.raises(ValueError, match="frame 30 outside"):
+        s.mark(30, "BEAT")
+
+
+# ---------------------------------------------------------------------------------------------
+# the surrogate demonstrator's motion and labels (no rendering)
+# ---------------------------------------------------------------------------------------------
+def test_demonstrator_timeline_follows_the_fsm_and_moves_like_a_person():
+    rng = np.random.default_rng(0)
+    rp = params.load("paper").recordings
+    lengths = []
+    for seed in range(12):
+        demo = surrogate.Demonstrator(rp, P.warp, np.random.default_rng(seed))
+        segs, n_knots = demo.timeline()
+        labs = [s.label for s in segs]
+        assert labs[0] == SubAction.GRASP and labs[-1] == SubAction.RESET and n_knots == 3
+        assert all(is_allowed(a, b) for a, b in zip(labs, labs[1:]))
+        n = int(np.ceil(segs[-1].t1 * rp.fps))
+        lengths.append(n)
+        tip, roll, az, el, lab = demo.poses(segs, n)
+        assert np.isfinite(tip).all() and tip[:, 2].min() > 0
+        speed = np.linalg.norm(np.diff(tip, axis=0), axis=1) * rp.fps
+        assert speed.max() < 2.0                                 # a hand, not a jump: human reaches peak under ~2 m/s
+    assert 250 < np.median(lengths) < 420 and len(set(lengths)) > 6    # "about 335 frames", stochastic
+    # tremor: the same clip without tremor differs by sub-millimetre, fast, zero-mean motion
+    still = surrogate.Human(tremor_amp_m=0.0)
+    a = surrogate.Demonstrator(rp, P.warp, np.random.default_rng(5))
+    b = surrogate.Demonstrator(rp, P.warp, np.random.default_rng(5), human=still)
+    (sa, _), (sb, _) = a.timeline(), b.timeline()
+    d = a.poses(sa, 200)[0] - b.poses(sb, 200)[0]
+    assert 0.0001 < np.abs(d[:, :2]).max() < 0.001 and abs(d[:, 0].mean()) < 0.0001
+
+
+def test_annotator_jitter_moves_boundaries_by_a_few_frames_and_keeps_rows_tiling_the_clip():
+    lab = np.repeat([0, 1, 2, 3, 4, 6], [20, 30, 25, 15, 12, 18])
+    rows = surrogate.annotate(lab, np.random.default_rng(1), jitter=3)
+    assert rows[0][0] == 0 and rows[-1][1] == len(lab) - 1
+    assert all(b[0] == a[1] + 1 for a, b in zip(rows, rows[1:]))
+    true_starts = [0, 20, 50, 75, 90, 102]
+    assert [r[2] for r in rows] == [0, 1, 2, 3, 4, 6]
+    assert max(abs(r[0] - t) for r, t in zip(rows, true_starts)) <= 3
+    assert any(r[0] != t for r, t in zip(rows, true_starts))
+
+
+# ---------------------------------------------------------------------------------------------
+# rendered clips, ingestion and the frame table (one quick render set shared by these tests)
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def quick_cache(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    old = os.environ.get("RUGBOT_CACHE")
+    os.environ["RUGBOT_CACHE"] = str(cache)
+    try:
+        cl = recordings.clips(P, progress=False)
+    finally:
+        if old is None:
+            os.environ.pop("RUGBOT_CACHE")
+        else:
+            os.environ["RUGBOT_CACHE"] = old
+    return cache, cl
+
+
+@pytest.fixture
+def quick(quick_cache, monkeypatch):
+    monkeypatch.setenv("RUGBOT_CACHE", str(quick_cache[0]))
+    return quick_cache[1]
+
+
+def test_surrogate_clips_are_real_videos_with_labels_and_coverage(quick):
+    cl = quick
+    assert len(cl) == P.recordings.n_clips and list(cl["split"]).count("train") == P.recordings.split.train
+    for r in cl.itertuples():
+        cap = cv2.VideoCapture(r.video)
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        ok, f = cap.read()
+        cap.release()
+        assert ok and f.shape == (P.recordings.height, P.recordings.width, 3) and n == r.frames
+        assert read_boundaries(r.labels, n_frames=r.frames, clip=r.clip)
+        parts = r.aruco + r.tape + r.interp + r.untracked
+        assert abs(parts - 1) < 1e-9 and r.excluded == (r.coverage < P.tracking.coverage_threshold)
+    assert (cl["aruco"] > 0).all() and (cl["tape"] > 0).any()    # both detectors are used on the surrogate
+
+
+def test_real_frame_table_contract_and_engagement_by_the_simulator_rule(quick):
+    df = recordings.dataset(P, progress=False)
+    features.validate_frame_table(df, "real")
+    assert set(df["domain"]) == {"real"} and set(df["source"]) == {"surrogate"}
+    kept = set(quick.loc[~quick["excluded"], "clip"])
+    assert set(df["episode"]) == kept
+    zero = [n for n in features.FEATURE_NAMES if n not in ("hook_x", "hook_y", "hook_vx", "hook_vy", "hook_engaged")]
+    assert (df[zero].to_numpy() == 0).all()
+    eng = Warp(P.warp).engaged(df["hook_x"].to_numpy(), df["hook_y"].to_numpy())
+    np.testing.assert_array_equal(df["hook_engaged"].to_numpy(), eng)
+    assert 0 < df["hook_engaged"].mean() < 1
+    e = df[df["episode"] == df["episode"].iloc[0]]
+    np.testing.assert_allclose(e["hook_vx"].to_numpy()[1:], np.diff(e["hook_x"].to_numpy()), atol=1e-6)
+    # loops engage threads more often than GRASP/RESET away from them
+    m = df.groupby("label")["hook_engaged"].mean()
+    assert m[SubAction.LOOP_R] > m[SubAction.GRASP]
+    # cached: the second call reads the same table back
+    pd.testing.assert_frame_equal(recordings.dataset(P, progress=False), df)
+
+
+def test_tracker_error_against_rendered_truth_is_small(quick):
+    err = recordings.truth_error(quick)
+    a = err.loc[err["source"] == "aruco", "error_px"]
+    assert len(a) > 100 and a.median() < 4.0                   # ~2.5 mm at 1.6 px/mm
+
+
+def test_recorded_folder_is_ingested_and_bad_files_are_excluded_with_one_line_reasons(quick, tmp_path):
+    folder = tmp_path / "my_clips"
+    folder.mkdir()
+    good = quick.iloc[:3]
+    names = []
+    for i, r in enumerate(good.itertuples()):
+        nm = f"take{i:02d}"
+        shutil.copy(r.video, folder / f"{nm}.mp4")
+        rows = read_boundaries(r.labels)
+        write_boundaries(folder / f"{nm}.labels.csv", nm, rows)
+        names.append(nm)
+    shutil.copy(good.iloc[0]["calibration"], folder / "calibration.json")
+    (folder / "junk.mp4").write_bytes(os.urandom(2048))                       # unreadable video
+    v = (folder / "take00.mp4").read_bytes()
+    (folder / "cut.mp4").write_bytes(v[: len(v) // 3])                       # truncated video
+    shutil.copy(folder / "take01.mp4", folder / "nolabels.mp4")              # boundary file missing
+    shutil.copy(folder / "take02.mp4", folder / "badlabels.mp4")
+    (folder / "badlabels.labels.csv").write_text("clip,start_frame,end_frame,label\nbadlabels,0,10,GRASP\nbadlabels,5,99999,LOOP_R\n")
+    rp = P.recordings.model_copy(update={"clips_dir": str(folder), "train_files": ("take00", "take01", "junk", "cut"),
+                                         "val_files": ("nolabels", "badlabels"), "test_files": ("take02",)})
+    p = P.model_copy(update={"recordings": rp})
+    cl = recordings.clips(p, progress=False).set_index("clip")
+    assert set(cl.index) == {"take00", "take01", "take02", "junk", "cut", "nolabels", "badlabels"}
+    for nm, msg in (("junk", "junk.mp4: cannot open video"), ("cut", "cut.mp4: "), ("nolabels", "nolabels.labels.csv: boundary file not found"),
+                    ("badlabels", "badlabels.labels.csv: row 2: frames 5..99999 overlap")):
+        assert cl.loc[nm, "excluded"] and msg in cl.loc[nm, "reason"] and "\n" not in cl.loc[nm, "reason"], (nm, cl.loc[nm, "reason"])
+    df = recordings.dataset(p, progress=False)
+    assert set(df["source"]) == {"recorded"}
+    want = {nm for nm in names if not cl.loc[nm, "excluded"]}
+    assert set(df["episode"]) == want and len(want) >= 2
+    assert dict(df.groupby("episode")["split"].first()) == {k: v for k, v in {"take00": "train", "take01": "train", "take02": "test"}.items() if k in want}
+    # frame counts and labels come from the recorded files, the same as the surrogate's
+    t0 = df[df["episode"] == "take00"]
+    assert len(t0) == good.iloc[0]["frames"] and (t0["label"].to_numpy() == frame_labels(read_boundaries(folder / "take00.labels.csv"))).all()
+
+
+def test_missing_calibration_excludes_every_clip_naming_it(quick, tmp_path):
+    folder = tmp_path / "c"
+    folder.mkdir()
+    shutil.copy(quick.iloc[0]["video"], folder / "a.mp4")
+    shutil.copy(quick.iloc[0]["labels"], folder / "a.labels.csv")
+    rp = P.recordings.model_copy(update={"clips_dir": str(folder), "train_files": ("a",), "val_files": (), "test_files": ()})
+    cl = recordings.clips(P.model_copy(update={"recordings": rp}), progress=False)
+    assert cl["excluded"].all() and "calibration.json: calibration file not found" in cl["reason"].iloc[0]
+
+
+def test_notebook_02_executes_in_the_quick_profile(quick, tmp_path, monkeypatch):
+    from rugbot import runner
+    out = tmp_path / "out"
+    monkeypatch.setenv("RUGBOT_OUT", str(out))
+    m = runner.run_paper("quick", only=["02"], progress=False)
+    assert m["notebooks"]["02_tracking"]["status"] == "ok"
+    for f in ("fig4_tracking.png", "coverage.csv", "coverage.md", "tracking_error.csv", "tracking_error.md"):
+        assert (out / f).stat().st_size > 100, f
+    cov = pd.read_csv(out / "coverage.csv")
+    assert len(cov) == P.recordings.n_clips + 3 and "paper: representative clip" in cov["clip"].iloc[-1]
+    assert cov["coverage_%"].iloc[-1] == 87.2
