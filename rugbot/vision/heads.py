@@ -8,6 +8,10 @@
 ``balanced=True`` weights classes inversely to their training frequency (``class_weight='balanced'``
 for logistic regression, the same weights as ``sample_weight`` for the MLP), as every model of the
 paper does (§2.1).
+
+Fitting and scoring run with one BLAS thread: these problems are small (a few thousand rows), and
+on a busy 2-core machine multi-threaded BLAS made a 144 x 5,940 logistic regression ~30x slower
+(7 s against 0.24 s, measured here).
 """
 from __future__ import annotations
 
@@ -20,6 +24,7 @@ from sklearn.neural_network import MLPClassifier
 from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.utils.class_weight import compute_sample_weight
+from threadpoolctl import threadpool_limits
 
 from rugbot.metrics import macro_f1
 
@@ -49,7 +54,7 @@ def fit(head: Pipeline, X: np.ndarray, y: np.ndarray, balanced: bool = True) -> 
     kw = {}
     if balanced and isinstance(head[-1], MLPClassifier):
         kw = {head.steps[-1][0] + "__sample_weight": compute_sample_weight("balanced", y)}
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, threadpool_limits(1):
         warnings.simplefilter("always", ConvergenceWarning)
         head.fit(np.asarray(X, np.float32), y, **kw)
     return head, not any(issubclass(w.category, ConvergenceWarning) for w in caught)
@@ -59,7 +64,9 @@ def score(head: Pipeline, X: np.ndarray, y: np.ndarray) -> float:
     """Macro-F1 of ``head`` on (X, y) (nan when there is nothing to score)."""
     if len(y) == 0:
         return float("nan")
-    return macro_f1(np.asarray(y), head.predict(np.asarray(X, np.float32)))
+    with threadpool_limits(1):
+        pred = head.predict(np.asarray(X, np.float32))
+    return macro_f1(np.asarray(y), pred)
 
 
 def fuse(embeddings: np.ndarray, kinematics: np.ndarray) -> np.ndarray:

@@ -51,8 +51,26 @@ def _row(model, inp, n_train, f1, split, paper_f1, status) -> dict:
 
 def _not_run(err: Exception) -> str:
     if isinstance(err, WeightsMissing):
-        return f"not run (weights not present: {getattr(err, 'model_dir', '?')})"
-    return f"not run ({err})"
+        return f"not run (weights not present: {shown(getattr(err, 'model_dir', '?'))})"
+    return f"not run ({_rel(err)})"
+
+
+def _rel(msg) -> str:
+    from rugbot.params import REPO_ROOT
+
+    return str(msg).replace(str(REPO_ROOT) + "/", "")
+
+
+def shown(path) -> str:
+    """A path as tables show it: relative to the repository root when inside it (no machine paths in committed tables)."""
+    from pathlib import Path
+
+    from rugbot.params import REPO_ROOT
+
+    try:
+        return str(Path(path).resolve().relative_to(REPO_ROOT))
+    except ValueError:
+        return str(path)
 
 
 def _eval_rows(model, inp, head_kind, vp, seed, X, ok, fr, mask, paper_key, status="run") -> list[dict]:
@@ -94,7 +112,7 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
     sig_dir = F.resolve(vp.siglip_dir)
     try:
         emb = siglip.embeddings(sig_dir, fr, batch_size=vp.batch_size, progress=progress)
-        notes.append(f"SigLIP ({sig_dir}): {emb.X.shape[1]}-d embeddings, {'loaded from the cache' if emb.cached else 'computed'}; "
+        notes.append(f"SigLIP ({shown(sig_dir)}): {emb.X.shape[1]}-d embeddings, {'loaded from the cache' if emb.cached else 'computed'}; "
                      f"{emb.report.line()}.")
         d = emb.X.shape[1]
         rows += _eval_rows("SigLIP + Linear", f"{d}-d", "linear", vp, seed, emb.X, emb.ok, fr, probe, "siglip_linear")
@@ -103,7 +121,7 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
         rows += _eval_rows("Fusion (SigLIP+kin)", f"{Xf.shape[1]}-d", "fusion", vp, seed, Xf, emb.ok, fr, fusion, "fusion")
     except (WeightsMissing, WeightsError) as e:
         status = _not_run(e)
-        notes.append(f"SigLIP rows not run: {e}. See the README (vision weights) for how to place them.")
+        notes.append(f"SigLIP rows not run: {_rel(e)}. See the README (vision weights) for how to place them.")
         for model, inp, key in (("SigLIP + Linear", "768-d", "siglip_linear"), ("SigLIP + MLP", "768-d", "siglip_mlp"),
                                 ("Fusion (SigLIP+kin)", "781-d", "fusion")):
             rows.append(_row(model, inp, None, np.nan, "val*", paper.TABLE2[key], status))
@@ -121,11 +139,11 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
         from rugbot.metrics import macro_f1
         f1 = macro_f1(dec["label"].to_numpy(), dec["pred"].to_numpy()) if len(dec) else np.nan
         unparsed = int((dec["pred"] < 0).sum())
-        notes.append(f"SmolVLM ({vlm_dir}): {len(dec)} frames answered, {unparsed} answer(s) unparseable "
+        notes.append(f"SmolVLM ({shown(vlm_dir)}): {len(dec)} frames answered, {unparsed} answer(s) unparseable "
                      f"(counted wrong); {rep.line()}.")
         rows.append(_row("SmolVLM zero-shot", "RGB", None, f1, smoke_marker, paper.TABLE2["smolvlm"], "run"))
     except (WeightsMissing, WeightsError) as e:
-        notes.append(f"SmolVLM row not run: {e}. See the README (vision weights) for how to place them.")
+        notes.append(f"SmolVLM row not run: {_rel(e)}. See the README (vision weights) for how to place them.")
         rows.append(_row("SmolVLM zero-shot", "RGB", None, np.nan, smoke_marker, paper.TABLE2["smolvlm"], _not_run(e)))
 
     # Offline appearance baseline (always runs)
@@ -137,8 +155,7 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
 
     table = pd.DataFrame(rows, columns=list(COLUMNS))
     table["Train windows"] = table["Train windows"].astype("Int64")
-    order = {"val*": 0, "test": 2}
-    table["_o"] = [order.get(s, 1) for s in table["Split"]]
+    table["_o"] = [1 if s == "test" else 0 for s in table["Split"]]
     table = table.sort_values("_o", kind="stable").drop(columns="_o").reset_index(drop=True)
     return VisionResults(table=table, notes=notes, answers=answers_df, frames=fr)
 
