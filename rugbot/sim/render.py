@@ -124,8 +124,8 @@ def figure5(ctx: Context, ep: Episode, width: int = 640, height: int = 480):
     u, v = sc.camera.project(ep.tip[f_wide]) * [sx, sy]
     u0, v0, u1, v1 = np.array(sc.box_px) * [sx, sy, sx, sy]
 
-    fig = plt.figure(figsize=(12, 7.6))
-    gs = fig.add_gridspec(2, 6, height_ratios=[1.0, 0.78], hspace=0.12, wspace=0.06)
+    fig = plt.figure(figsize=(12, 7.0))
+    gs = fig.add_gridspec(2, 6, height_ratios=[1.0, 0.74], hspace=0.14, wspace=0.06, bottom=0.05, top=0.93)
     ax = fig.add_subplot(gs[0, 0:3])
     ax.imshow(wide)
     ax.set_title(f"Wide view: SO-101 with hook at the warp (LOOP_R, frame {f_wide})", fontsize=10)
@@ -143,7 +143,7 @@ def figure5(ctx: Context, ep: Episode, width: int = 640, height: int = 480):
         a.set_yticks([])
     fig.suptitle(f"MuJoCo simulation (episode {ep.index}, {len(ep.table)} frames): SO-101 + hook end-effector, "
                  "warp frame and scripted yarn", fontsize=11, y=0.995)
-    fig.text(0.5, 0.005, "Close-ups look from beyond the warp toward the weaver (the weaver's right is on the image left); "
+    fig.text(0.5, 0.045, "Close-ups look from beyond the warp toward the weaver (the weaver's right is on the image left); "
              "previous rows of pile lie below the knot row.", ha="center", fontsize=8.5, color="0.3")
     return fig
 

@@ -174,11 +174,12 @@ def validation_counts(report: pd.DataFrame) -> pd.DataFrame:
 def class_counts(df: pd.DataFrame) -> pd.DataFrame:
     """Frames per class (and share, episodes containing it) of a frame table."""
     g = df.groupby("label")
-    out = pd.DataFrame({"label": np.arange(len(NAMES)), "class": list(NAMES)})
-    out["frames"] = out["label"].map(g.size()).fillna(0).astype(int)
+    out = pd.DataFrame({"label": [str(i) for i in range(len(NAMES))], "class": list(NAMES)})
+    out["frames"] = np.array([g.size().get(i, 0) for i in range(len(NAMES))], dtype=int)
     out["share"] = out["frames"] / max(1, out["frames"].sum())
-    out["mean_frames_per_segment"] = out["label"].map(_segment_lengths(df)).astype(float).round(1)
-    tot = pd.DataFrame([{"label": -1, "class": "total", "frames": int(out["frames"].sum()), "share": 1.0,
+    seg = _segment_lengths(df)
+    out["mean_frames_per_segment"] = np.array([seg.get(i, np.nan) for i in range(len(NAMES))], dtype=float).round(1)
+    tot = pd.DataFrame([{"label": "", "class": "total", "frames": int(out["frames"].sum()), "share": 1.0,
                          "mean_frames_per_segment": np.nan}])
     return pd.concat([out, tot], ignore_index=True)
 
