@@ -6,7 +6,6 @@ with ``save_pretrained`` and loaded through the same code the notebook uses.
 """
 from __future__ import annotations
 
-import json
 import shutil
 
 import numpy as np
@@ -308,7 +307,11 @@ def test_table2_rows_without_weights_marks_rows_not_run(clips, tmp_path, tmp_out
     hog = t[t["Model"].str.startswith("HOG")].iloc[0]
     assert hog["Status"] == "run (not in the paper)" and hog["F1"] > 0.8 and np.isnan(hog["Paper F1"])
     assert t.loc[t["Model"] != hog["Model"], "F1"].isna().all()
-    assert json.dumps(t.astype(str).to_dict("records"))     # plain values, writable as csv/md
+    from rugbot.report import write_table
+    csv, md = write_table(t, "table2_vision", tmp_out)
+    assert "<NA>" not in md.read_text() and "nan" not in md.read_text().lower()
+    back = pd.read_csv(csv)
+    assert list(back["Model"]) == list(t["Model"]) and back["Train windows"].isna().sum() == 4
 
 
 # ------------------------------------------------------------------------------------------ HOG

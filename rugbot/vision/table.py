@@ -154,7 +154,8 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
                        hog.X, hog.ok, fr, probe, "", status="run (not in the paper)")
 
     table = pd.DataFrame(rows, columns=list(COLUMNS))
-    table["Train windows"] = table["Train windows"].astype("Int64")
+    # ints, or None where nothing was trained (SmolVLM, rows not run): object, so csv/md show a blank
+    table["Train windows"] = pd.Series([None if v is None or v != v else int(v) for v in table["Train windows"]], dtype=object)
     table["_o"] = [1 if s == "test" else 0 for s in table["Split"]]
     table = table.sort_values("_o", kind="stable").drop(columns="_o").reset_index(drop=True)
     return VisionResults(table=table, notes=notes, answers=answers_df, frames=fr)
