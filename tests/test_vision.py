@@ -266,6 +266,31 @@ def test_smolvlm_tiny_model_end_to_end(clips, tiny_smolvlm, tmp_out):
     assert again == ans                                      # greedy + cached
 
 
+def test_idefics3_checkpoint_runs_through_the_same_path(clips, tiny_smolvlm, tmp_path):
+    """SmolVLM is an Idefics3 variant; an Idefics3 checkpoint loads and answers through the same code."""
+    import torch
+    from transformers import AutoTokenizer, Idefics3Config, Idefics3ForConditionalGeneration, Idefics3ImageProcessorPil
+
+    d = tmp_path / "idefics3-tiny"
+    t = AutoTokenizer.from_pretrained(tiny_smolvlm, local_files_only=True)
+    t.save_pretrained(d)
+    cfg = Idefics3Config(
+        vision_config=dict(hidden_size=32, intermediate_size=64, num_hidden_layers=1, num_attention_heads=2,
+                           image_size=32, patch_size=8),
+        text_config=dict(model_type="llama", vocab_size=len(t), hidden_size=32, intermediate_size=64, num_hidden_layers=1,
+                         num_attention_heads=2, num_key_value_heads=2, max_position_embeddings=1024),
+        scale_factor=2, image_token_id=t.convert_tokens_to_ids("<image>"))
+    torch.manual_seed(1)
+    Idefics3ForConditionalGeneration(cfg).save_pretrained(d)
+    Idefics3ImageProcessorPil(do_image_splitting=False, size={"longest_edge": 32},
+                              max_image_size={"longest_edge": 32}).save_pretrained(d)
+    vlm = smolvlm.SmolVLM(d, max_new_tokens=3)
+    assert type(vlm.model).__name__ == "Idefics3ForConditionalGeneration"
+    ft, cl = clips
+    img = next(F.iter_frames(F.smoke_frames(ft, cl, 1, "val")))[1]
+    assert isinstance(vlm.answer(img), str)
+
+
 # ------------------------------------------------------------------------------------------ Table 2
 def test_table2_rows_with_tiny_weights(clips, tiny_siglip, tiny_smolvlm, tmp_out):
     from rugbot import vision
