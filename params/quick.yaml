@@ -56,6 +56,7 @@ recordings:                 # §3.2
     redo_loop_prob: 0.06
     finger_occlusion_rate_hz: 0.25
     annotator_jitter_frames: 2
+    blur_samples: 3         # motion blur: 3 renders over a 1/30 s exposure per frame
 
 tracking:                   # §3.2
   aruco_dictionary: DICT_4X4_50
@@ -95,6 +96,7 @@ experiments:                # §2.6-2.8
   ablations: [full, no_hook_pos, no_hook_orient, no_hook_engaged, no_hook_vel, no_hook_kin, no_arm_joints]
   executor: local
   dask_address: null
+  dask_timeout_s: 10
   workers: 2
 
 vision:                     # §2.5

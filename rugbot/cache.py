@@ -16,6 +16,9 @@ from pathlib import Path
 
 from rugbot.params import REPO_ROOT
 
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+
 
 def cache_dir(*parts: str) -> Path:
     d = Path(os.environ.get("RUGBOT_CACHE", REPO_ROOT / ".cache")).joinpath(*parts)
@@ -53,6 +56,7 @@ def atomic_path(path: str | Path):
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
+    os.chmod(tmp, 0o666 & ~_UMASK)   # mkstemp makes 0600; give the file the usual permissions
     try:
         yield Path(tmp)
         os.replace(tmp, path)

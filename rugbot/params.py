@@ -132,6 +132,8 @@ class SurrogateParams(_Section):
     redo_loop_prob: float = Field(0.06, ge=0, le=1, description="chance a loop misses the thread and is tied again (the label then repeats)")
     finger_occlusion_rate_hz: float = Field(0.25, gt=0, le=20, description="rate at which the index finger shifts over the fins (grip adjustments)")
     annotator_jitter_frames: int = Field(2, ge=0, le=50, description="max frames a human annotator's boundary differs from the true one")
+    blur_samples: int = Field(3, ge=1, le=16, description="renders averaged into each frame (motion blur): the shutter is open (n-1)/(n*fps) s, "
+                              "1/30 s at 3 and 20 fps, a typical indoor phone exposure; 1 = no blur")
 
 
 class RecordingsParams(_Section):
@@ -268,6 +270,7 @@ class ExperimentParams(_Section):
     ablations: tuple[Literal[tuple(ABLATIONS)], ...] = tuple(ABLATIONS)
     executor: Literal["local", "dask"] = "local"
     dask_address: str | None = Field(None, description="scheduler address of an existing Dask cluster")
+    dask_timeout_s: float = Field(10, gt=0, le=600, description="give up on a Dask scheduler that does not answer within this")
     workers: int = Field(2, ge=1, le=256, description="local executor: independent runs in parallel")
 
 
