@@ -93,20 +93,25 @@ def test_labelling_session_marks_boundaries_and_saves_a_file_the_loader_accepts(
 def test_demonstrator_timeline_follows_the_fsm_and_moves_like_a_person():
     rng = np.random.default_rng(0)
     rp = params.load("paper").recordings
-    lengths = []
+    lengths, redone = [], 0
     for seed in range(12):
         demo = surrogate.Demonstrator(rp, P.warp, np.random.default_rng(seed))
         segs, n_knots = demo.timeline()
         labs = [s.label for s in segs]
         assert labs[0] == SubAction.GRASP and labs[-1] == SubAction.RESET and n_knots == 3
         assert all(is_allowed(a, b) for a, b in zip(labs, labs[1:]))
+        redone += sum(a == b for a, b in zip(labs, labs[1:]))      # a missed loop tied again: the label repeats
         n = int(np.ceil(segs[-1].t1 * rp.fps))
         lengths.append(n)
         tip, roll, az, el, lab = demo.poses(segs, n)
         assert np.isfinite(tip).all() and tip[:, 2].min() > 0
         speed = np.linalg.norm(np.diff(tip, axis=0), axis=1) * rp.fps
         assert speed.max() < 2.0                                 # a hand, not a jump: human reaches peak under ~2 m/s
-    assert 250 < np.median(lengths) < 420 and len(set(lengths)) > 6    # "about 335 frames", stochastic
+    assert 280 < np.median(lengths) < 390 and len(set(lengths)) > 6    # "about 335 frames", stochastic
+    for seed in range(12, 40):                                   # redone loops: ~6% of loops, so look at more clips
+        labs = [s.label for s in surrogate.Demonstrator(rp, P.warp, np.random.default_rng(seed)).timeline()[0]]
+        redone += sum(a == b for a, b in zip(labs, labs[1:]))
+    assert redone > 0
     # tremor: the same clip without tremor differs by sub-millimetre, fast, zero-mean motion
     still = surrogate.Human(tremor_amp_m=0.0)
     a = surrogate.Demonstrator(rp, P.warp, np.random.default_rng(5))
@@ -249,3 +254,15 @@ def test_notebook_02_executes_in_the_quick_profile(quick, tmp_path, monkeypatch)
     cov = pd.read_csv(out / "coverage.csv")
     assert len(cov) == P.recordings.n_clips + 3 and "paper: representative clip" in cov["clip"].iloc[-1]
     assert cov["coverage_%"].iloc[-1] == 87.2
+
+
+def test_labelling_notebook_opens_a_clip_and_builds_the_widget(quick, tmp_path, monkeypatch):
+    import papermill
+    from rugbot.params import REPO_ROOT
+    monkeypatch.setenv("RUGBOT_OUT", str(tmp_path / "out"))
+    nb = papermill.execute_notebook(str(REPO_ROOT / "notebooks" / "label_boundaries.ipynb"), str(tmp_path / "label.ipynb"),
+                                    parameters={"profile": "quick"}, kernel_name="python3", progress_bar=False)
+    text = "".join(o.get("text", "") for c in nb.cells for o in c.get("outputs", []))
+    assert "GRASP" in text                                           # the session summary lists the loaded boundaries
+    copy = tmp_path / "out" / "labels" / "clip_000.labels.csv"
+    assert read_boundaries(copy, clip="clip_000")                    # edits a copy, never the cached boundary file

@@ -125,6 +125,17 @@ def _track_key(video: str, calib: str, p: Params) -> str:
                         "tracking": p.tracking.model_dump(mode="json")})
 
 
+def _cached(job: dict, p: Params) -> bool:
+    """Whether a clip is already rendered (surrogate) and tracked, so it needs no worker."""
+    files = [job["video"], job["calibration"]] + ([job["labels"], job["truth"]] if job["render"] is not None else [])
+    if not all(Path(f).is_file() for f in files):
+        return False
+    try:
+        return (cache_dir("tracks") / f"{job['clip']}-{_track_key(job['video'], job['calibration'], p)}.parquet").exists()
+    except OSError:
+        return False
+
+
 def _process(job: dict, p_json: dict) -> dict:
     """Render (surrogate, if not cached), track (if not cached) and check one clip's labels."""
     from rugbot.tracking import CalibrationError, TrackError, coverage, track_video
@@ -175,14 +186,19 @@ def clips(params: Params, progress: bool = True) -> pd.DataFrame:
     workers = p.recordings.surrogate.workers if p.recordings.clips_dir is None else p.tracking.workers
     recs = []
     bar = tqdm(total=len(jobs), desc=f"clips ({jobs[0]['source'] if jobs else 'none'})", disable=not progress, leave=False)
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn")) as ex:
-            futs = [ex.submit(_process, j, pj) for j in jobs]
+    todo = [j for j in jobs if not _cached(j, p)]
+    for j in jobs:  # cached clips: just read back, no worker processes
+        if j not in todo:
+            recs.append(_process(j, pj))
+            bar.update()
+    if workers > 1 and len(todo) > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn")) as ex:
+            futs = [ex.submit(_process, j, pj) for j in todo]
             for f in as_completed(futs):
                 recs.append(f.result())
                 bar.update()
     else:
-        for j in jobs:
+        for j in todo:
             recs.append(_process(j, pj))
             bar.update()
     bar.close()

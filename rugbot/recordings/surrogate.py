@@ -80,9 +80,10 @@ class Scene:
 class Human:
     """How the demonstrator moves (per sub-action stochastic via-point paths)."""
 
-    # Median duration (s) of each sub-action for a practised weaver; a clip of 3 knots then
-    # lasts about the paper's 335 frames at 20 fps (§3.2), which sets the scale, nothing else.
-    median_s: tuple[float, ...] = (0.9, 1.2, 1.2, 0.8, 0.7, 0.7, 1.1)  # GR LR LL PL BT AD RS
+    # Median duration (s) of each sub-action for a practised weaver (loops slowest: the hook goes
+    # around and under a thread; ADVANCE and BEAT quickest). Their scale is set by one fact of
+    # §3.2: a clip of 3 knots, with its hesitations and redone loops, lasts about 335 frames at 20 fps.
+    median_s: tuple[float, ...] = (0.8, 1.05, 1.05, 0.7, 0.6, 0.6, 1.0)  # GR LR LL PL BT AD RS
     duration_sigma: float = 0.25   # lognormal spread of one sub-action (human timing CV ~25%)
     via_sigma_m: float = 0.0015    # scatter of each via point (1.5 mm: a thread is 1.6 mm thick)
     tremor_hz: tuple[float, float] = (8.0, 12.0)  # physiological tremor band
@@ -95,7 +96,7 @@ class Human:
     left_hand_tape_cover: float = 0.5  # fraction of PULL/BEAT time the left hand pinches the tufts near the tip
 
 
-SURROGATE_VERSION = 2  # bump when the rendering code changes in a way that changes the pixels
+SURROGATE_VERSION = 4  # bump when the rendering code changes in a way that changes the pixels
 
 
 # ---------------------------------------------------------------------------------------------
@@ -217,8 +218,8 @@ def build_model(rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_id
     s.visual.quality.offsamples = 0
     s.visual.global_.offwidth = max(rp.width, 640)
     s.visual.global_.offheight = max(rp.height, 480)
-    s.visual.headlight.ambient = [0.45, 0.45, 0.45]
-    s.visual.headlight.diffuse = [0.45, 0.45, 0.45]
+    s.visual.headlight.ambient = [0.5, 0.5, 0.5]
+    s.visual.headlight.diffuse = [0.55, 0.55, 0.55]
     s.visual.headlight.specular = [0.05, 0.05, 0.05]
     G = mujoco.mjtGeom
     wb = s.worldbody
@@ -290,7 +291,7 @@ def build_model(rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_id
         b.add_geom(type=G.mjGEOM_ELLIPSOID, size=size, rgba=[*SKIN_RGB, 1], contype=0, conaffinity=0)
     cam = Camera(rp.width, rp.height, scene)
     wb.add_camera(name="overhead", pos=[0, 0, scene.camera_height], fovy=cam.fovy_deg)
-    wb.add_light(pos=[0.1, -0.2, 1.0], dir=[-0.1, 0.2, -1.0], diffuse=[0.5, 0.5, 0.5], castshadow=False)
+    # lit by the headlight only (a lamp beside the overhead camera): a second light costs ~50% render time
     return s.compile()
 
 
@@ -414,9 +415,9 @@ class Demonstrator:
                 i += 1  # a missed loop is tied again: the same sub-action once more
         return segs, n_knots
 
-    def poses(self, segs: list[Segment], n_frames: int):
-        """Per-frame tip position (n, 3), roll (n,), azimuth, elevation, and the label per frame."""
-        fps = self.rp.fps
+    def poses(self, segs: list[Segment], n_frames: int, rate: float | None = None):
+        """Per-sample tip position (n, 3), roll (n,), azimuth, elevation and label, sampled at ``rate`` Hz (default fps)."""
+        fps = int(rate or self.rp.fps)
         t = np.arange(n_frames) / fps
         tip = np.zeros((n_frames, 3))
         roll = np.zeros(n_frames)
@@ -453,9 +454,9 @@ class Demonstrator:
         az, el = drift(*h.azimuth_deg), drift(*h.elevation_deg)
         return tip, roll, az, el, label
 
-    def occlusion(self, n_frames: int) -> np.ndarray:
-        """1 while the index finger lies over the fins (a Poisson process of grip shifts)."""
-        fps, sp = self.rp.fps, self.rp.surrogate
+    def occlusion(self, n_frames: int, rate: float | None = None) -> np.ndarray:
+        """1 while the index finger lies over the fins (a Poisson process of grip shifts), sampled at ``rate`` Hz."""
+        fps, sp = int(rate or self.rp.fps), self.rp.surrogate
         occ = np.zeros(n_frames)
         t = self.rng.exponential(1 / sp.finger_occlusion_rate_hz)
         while t * fps < n_frames:
@@ -467,14 +468,16 @@ class Demonstrator:
         return np.convolve(occ, np.ones(2 * k + 1) / (2 * k + 1), mode="same")
 
 
-def annotate(labels: np.ndarray, rng: np.random.Generator, jitter: int) -> list[tuple[int, int, int]]:
+def annotate(labels: np.ndarray, rng: np.random.Generator, jitter: int, segment=None) -> list[tuple[int, int, int]]:
     """Boundary rows (start, end, label) of a per-frame label array, each inner boundary moved by a few frames.
 
     Human annotators place a boundary within a few frames of where another would (the frame
-    where a loop "starts" is a judgement); segments keep at least one frame.
+    where a loop "starts" is a judgement); segments keep at least one frame. ``segment`` (per-frame
+    segment ids) keeps a redone loop as its own row (LOOP_R twice), as an annotator would mark it.
     """
     n = len(labels)
-    cuts = [0] + [i for i in range(1, n) if labels[i] != labels[i - 1]] + [n]
+    seg = labels if segment is None else np.asarray(segment)
+    cuts = [0] + [i for i in range(1, n) if seg[i] != seg[i - 1]] + [n]
     starts = [0]
     for b in cuts[1:-1]:
         nb = b + int(np.clip(np.round(rng.normal(0, jitter / 2)), -jitter, jitter)) if jitter else b
@@ -624,8 +627,13 @@ def render_clip(job: dict) -> dict:
     demo = Demonstrator(rp, wp, rng, human, scene)
     segs, n_knots = demo.timeline()
     n = int(math.ceil(segs[-1].t1 * rp.fps))
-    tip, roll, az, el, labels = demo.poses(segs, n)
-    occ = demo.occlusion(n)
+    # motion blur: each frame averages S renders spread over the exposure (see SurrogateParams.blur_samples)
+    S = rp.surrogate.blur_samples
+    N, rate = n * S, rp.fps * S
+    tip, roll, az, el, labels_fine = demo.poses(segs, N, rate)
+    labels = labels_fine[np.arange(n) * S + S // 2]  # the label at mid-exposure, like the true tip
+    occ = demo.occlusion(N, rate)
+    mid = np.arange(n) * S + S // 2  # the sample at mid-exposure: the frame's true tip
     warp = Warp(wp)
     # the pair each segment works on (follows the ADVANCE steps from the first pair), and when each knot is tied
     pair = int(np.argmin(np.abs(warp.pair_centres_m - tip[min(n - 1, int(segs[0].t1 * rp.fps))][0])))
@@ -637,16 +645,16 @@ def render_clip(job: dict) -> dict:
         if s.label == SubAction.ADVANCE:
             pair = min(pair + 1, wp.n_pairs - 1)
     seg_end = np.array([s.t1 for s in segs])
-    t = np.arange(n) / rp.fps
+    t = np.arange(N) / rate
     si_of = np.minimum(np.searchsorted(seg_end, t, side="right"), len(segs) - 1)
     # held: 0 while the hook lies on the table (before the hand takes it, after it puts it down)
-    held_raw = np.ones(n)
-    for k in range(n):
+    held_raw = np.ones(N)
+    for k in range(N):
         sg = segs[si_of[k]]
         if (sg.label == SubAction.GRASP and si_of[k] == 0 and t[k] < sg.t1 * 0.35) or \
                 (sg.label == SubAction.RESET and t[k] > sg.t0 + 0.8 * (sg.t1 - sg.t0)):
             held_raw[k] = 0.0
-    kk = max(1, int(0.15 * rp.fps))
+    kk = max(1, int(0.15 * rate))
     held = np.convolve(np.pad(held_raw, kk, mode="edge"), np.ones(2 * kk + 1) / (2 * kk + 1), mode="valid")
     lh_cover = np.random.default_rng(job["seed"] + 7).random(len(segs)) < human.left_hand_tape_cover
     stage = Stage(rp, wp, tp.aruco_dictionary, tp.marker_ids, Rig(), scene)
@@ -657,7 +665,8 @@ def render_clip(job: dict) -> dict:
             vw = cv2.VideoWriter(str(tmp) + ".mp4", cv2.VideoWriter_fourcc(*"mp4v"), rp.fps, (rp.width, rp.height))
             if not vw.isOpened():
                 raise RuntimeError(f"{video}: cv2.VideoWriter could not open an mp4v writer")
-            for k in range(n):
+            acc = np.zeros((rp.height, rp.width, 3), np.float32)
+            for k in range(N):
                 sg, pr = segs[si_of[k]], seg_pair[si_of[k]]
                 c = warp.pair_centres_m[pr]
                 # left hand: holds the yarn left of the pair; pinches the tufts near the tip while pulling / beating
@@ -668,18 +677,26 @@ def render_clip(job: dict) -> dict:
                 knot = np.array([c, warp.knot_row_y_m, scene.thread_z])
                 yarn_to = tip[k] if sg.label in (SubAction.LOOP_R, SubAction.LOOP_L) else knot
                 tied = {i for i, tt in tied_at.items() if t[k] >= tt}
-                truth[k] = stage.pose(tip[k], az[k], el[k], roll[k], float(held[k]), float(occ[k]), lh, yarn_to, tied)
-                vw.write(stage.render())
+                uv = stage.pose(tip[k], az[k], el[k], roll[k], float(held[k]), float(occ[k]), lh, yarn_to, tied)
+                if k % S == S // 2:
+                    truth[k // S] = uv
+                if S == 1:
+                    vw.write(stage.render())
+                    continue
+                acc += stage.render()
+                if k % S == S - 1:
+                    vw.write(np.round(acc / S).astype(np.uint8))
+                    acc[:] = 0
             vw.release()
             os.replace(str(tmp) + ".mp4", tmp)
     finally:
         stage.close()
-    rows = annotate(labels, rng, rp.surrogate.annotator_jitter_frames)
+    rows = annotate(labels, rng, rp.surrogate.annotator_jitter_frames, segment=si_of[mid])
     from rugbot.recordings.labels import write_boundaries
     write_boundaries(out / f"{name}.labels.csv", name, rows)
     tdf = pd.DataFrame({"frame": np.arange(n), "tip_u": truth[:, 0], "tip_v": truth[:, 1],
-                        "tip_x_m": tip[:, 0], "tip_y_m": tip[:, 1], "tip_z_m": tip[:, 2], "label": labels,
-                        "finger_over_fins": occ})
+                        "tip_x_m": tip[mid, 0], "tip_y_m": tip[mid, 1], "tip_z_m": tip[mid, 2], "label": labels,
+                        "finger_over_fins": occ[mid]})
     with atomic_path(out / f"{name}.truth.csv") as tmp:
         tdf.to_csv(tmp, index=False, float_format="%.4f")
     return {"name": name, "video": str(video), "labels": str(out / f"{name}.labels.csv"),
