@@ -312,3 +312,46 @@ def summary(results: list[RunResult], n_boot: int = 1000) -> pd.DataFrame:
                      "train_windows": r.train_windows, "test_f1": r.macro_f1, "ci_low": lo, "ci_high": hi,
                      "val_f1": r.val_macro_f1, "wall_s": r.wall_s, "cached": r.cached, "key": r.key})
     return pd.DataFrame(rows)
+
+
+def input_shape(model: str, width: int = 11, n_features: int = len(FEATURE_NAMES)) -> str:
+    """Table 2's "Input" column: 13-d, 143-d or [11,13]."""
+    if model == "logreg_frame":
+        return f"{n_features}-d"
+    if model == "logreg_window":
+        return f"{width * n_features}-d"
+    return f"[{width},{n_features}]"
+
+
+VISION_ROWS = ("SigLIP + Linear", "SigLIP + MLP", "Fusion (SigLIP+kin)", "SmolVLM zero-shot")
+
+
+def table2_kinematic(results: dict, sim_only: RunResult | None = None, n_boot: int = 1000) -> pd.DataFrame:
+    """Table 2 (paper §4.1): the kinematic rows (mixed training, real test), the paper's value beside
+    ours; the vision rows' place is kept (they are filled by the vision section); the sim-only
+    Transformer (Group E) when given. ``results`` maps ``(model,)`` to its mixed-regime result."""
+    from rugbot import paper
+
+    rows = []
+
+    def row(group, label, model, r):
+        lo, hi = r.ci(n_boot) if n_boot else (float("nan"), float("nan"))
+        rows.append({"Group": group, "Model": label, "Input": input_shape(model, r.spec["width"] if model != "logreg_frame" else 11),
+                     "Train windows": r.train_windows, "Test macro-F1": r.macro_f1,
+                     "95% CI": f"{lo:.3f}–{hi:.3f}" if n_boot else "", "Val macro-F1": r.val_macro_f1,
+                     "Paper F1": paper.TABLE2[model if group != "Sim-to-real (Group E)" else "transformer_sim_only"]})
+
+    for (m,), r in results.items():
+        row("Kinematic (Group A)", models.LABELS[m], m, r)
+    for label in VISION_ROWS:
+        key = {"SigLIP + Linear": "siglip_linear", "SigLIP + MLP": "siglip_mlp", "Fusion (SigLIP+kin)": "fusion",
+               "SmolVLM zero-shot": "smolvlm"}[label]
+        rows.append({"Group": "Vision (Group C)", "Model": label, "Input": "", "Train windows": None,
+                     "Test macro-F1": float("nan"), "95% CI": "see the vision section (not run here)",
+                     "Val macro-F1": float("nan"), "Paper F1": paper.TABLE2[key]})
+    if sim_only is not None:
+        row("Sim-to-real (Group E)", "Transformer (sim-only)", "transformer", sim_only)
+    t = pd.DataFrame(rows)
+    t["Train windows"] = t["Train windows"].astype(object).where(t["Train windows"].notna(), None)
+    t["Train windows"] = [None if v is None else int(v) for v in t["Train windows"]]
+    return t
