@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, write_json
+from rugbot.cache import atomic_path
 from rugbot.params import Params, RecordingsParams, WarpParams, stable_hash
 from rugbot.taxonomy import SubAction, row_sequence
 from rugbot.warp import Warp
@@ -268,8 +268,7 @@ def build_model(rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_id
         a, r, n = _fin_frame(rig, k)
         R = np.stack([a, r, n], axis=1)  # geom x = shaft, y = radial, z = fin normal
         quat = np.zeros(4)
-        import mujoco as _mj
-        _mj.mju_mat2Quat(quat, R.ravel())
+        mujoco.mju_mat2Quat(quat, R.ravel())
         rc = rig.shaft_radius + 0.5 * rig.fin_height
         hook.add_geom(type=G.mjGEOM_BOX, size=[(rig.fin_span[1] - rig.fin_span[0]) / 2, rig.fin_height / 2, rig.fin_thickness / 2],
                       pos=list(fx * a + rc * r), quat=list(quat), rgba=[0.93, 0.93, 0.90, 1], contype=0, conaffinity=0)
