@@ -64,6 +64,7 @@ tracking:                   # §3.2
   tape_hsv_low: [5, 120, 110]
   tape_hsv_high: [22, 255, 255]
   tape_min_area_px: 12
+  tape_min_solidity: 0.6    # a tape band is a solid blob; blurred skin/yarn fringes are thin rings
   max_gap: 5
   coverage_threshold: 0.80
   orientation_from_aruco: false

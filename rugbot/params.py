@@ -179,6 +179,8 @@ class TrackingParams(_Section):
     tape_hsv_low: tuple[int, int, int] = Field((5, 120, 110), description="OpenCV HSV lower bound of the orange tape (H 0-179)")
     tape_hsv_high: tuple[int, int, int] = Field((22, 255, 255), description="OpenCV HSV upper bound of the orange tape")
     tape_min_area_px: int = Field(12, ge=1, le=100_000, description="smallest tape blob accepted (pixels); smaller blobs are noise")
+    tape_min_solidity: float = Field(0.6, ge=0, le=1, description="smallest blob area / convex-hull area: a taped band is a solid blob, "
+                                     "the thin orange fringe where a moving hand's edge blurs into red yarn is not")
     max_gap: int = Field(5, ge=0, le=100, description="interpolate gaps of at most this many frames")
     coverage_threshold: float = Field(0.80, ge=0, le=1, description="clips below this coverage are excluded")
     orientation_from_aruco: bool = Field(False, description="fill hook orientation from the ArUco pose (not in the paper)")

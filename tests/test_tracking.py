@@ -173,3 +173,20 @@ def test_calibration_that_does_not_fit_is_refused_naming_the_file_and_field(shor
     import yaml
     y.write_text(yaml.safe_dump(good))
     assert load_calibration(y).image_size == (640, 480)
+
+
+def test_tape_fallback_takes_a_solid_band_and_ignores_a_thin_orange_fringe(calib_path):
+    calib = load_calibration(calib_path)
+    orange = (13, 110, 255)  # BGR of the tape's colour
+    hd = np.array(calib.handle_dir)
+    img = np.full((480, 640, 3), 90, np.uint8)
+    cv2.circle(img, (450, 300), 45, orange, 3)             # the blurred edge of a hand over red yarn: a ring
+    tr = HookTracker(calib, P.tracking)
+    assert tr.detect(img).source == "none"
+    c = np.array([250.0, 200.0])
+    box = cv2.boxPoints(((c[0], c[1]), (30, 10), float(np.degrees(np.arctan2(hd[1], hd[0])))))
+    cv2.fillPoly(img, [np.round(box).astype(np.int32)], orange)   # the tape band, its long axis along the shaft
+    d = tr.detect(img)
+    assert d.source == "tape" and np.hypot(*(np.array(d.tape_centre) - c)) < 1.0
+    want = c - calib.tape_tip_px * hd                       # the tip lies beyond the band, away from the handle
+    assert np.hypot(*(np.array(d.tip) - want)) < 1.5

@@ -76,19 +76,27 @@ class HookTracker:
 
     # -- orange tape -----------------------------------------------------------------------
     def tape(self, bgr: np.ndarray):
-        """(centre, unit long axis, area) of the largest tape-coloured blob, or None."""
+        """(centre, unit long axis, area) of the largest solid tape-coloured blob, or None."""
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV)
         mask = cv2.inRange(hsv, np.array(self.tp.tape_hsv_low, np.uint8), np.array(self.tp.tape_hsv_high, np.uint8))
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
         n, lab, stats, cent = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        if n <= 1:
+        blob = None
+        for k in 1 + np.argsort(-stats[1:, cv2.CC_STAT_AREA]):
+            area = int(stats[k, cv2.CC_STAT_AREA])
+            if area < self.tp.tape_min_area_px:
+                break
+            x, y, w, h = (int(stats[k, j]) for j in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+            sub = (lab[y:y + h, x:x + w] == k).astype(np.uint8)
+            pts = cv2.findNonZero(sub)
+            hull = cv2.contourArea(cv2.convexHull(pts)) if len(pts) >= 3 else 0.0
+            if area >= self.tp.tape_min_solidity * max(hull, 1.0):
+                blob = (k, area, x, y, sub)
+                break
+        if blob is None:
             return None
-        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        area = int(stats[k, cv2.CC_STAT_AREA])
-        if area < self.tp.tape_min_area_px:
-            return None
-        x, y, w, h = (int(stats[k, j]) for j in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
-        m = cv2.moments((lab[y:y + h, x:x + w] == k).astype(np.uint8), binaryImage=True)
+        k, area, x, y, sub = blob
+        m = cv2.moments(sub, binaryImage=True)
         c = np.array([x + m["m10"] / m["m00"], y + m["m01"] / m["m00"]])
         mu20, mu02, mu11 = m["mu20"] / m["m00"], m["mu02"] / m["m00"], m["mu11"] / m["m00"]
         ev = np.linalg.eigh(np.array([[mu20, mu11], [mu11, mu02]]))
