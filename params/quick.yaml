@@ -61,9 +61,9 @@ recordings:                 # §3.2
 tracking:                   # §3.2
   aruco_dictionary: DICT_4X4_50
   marker_ids: [0, 1, 2]
-  tape_hsv_low: [5, 120, 110]
+  tape_hsv_low: [5, 150, 110]  # S >= 150: tape is > 200; blurred skin-over-red-yarn fringes are 120-150
   tape_hsv_high: [22, 255, 255]
-  tape_min_area_px: 12
+  tape_min_area_px: 40      # a partly hidden tape band still shows >= 40 px at 640x480
   tape_min_solidity: 0.6    # a tape band is a solid blob; blurred skin/yarn fringes are thin rings
   max_gap: 5
   coverage_threshold: 0.80

@@ -176,9 +176,11 @@ class TrackingParams(_Section):
 
     aruco_dictionary: Literal[ARUCO_DICTIONARIES] = "DICT_4X4_50"
     marker_ids: tuple[int, int, int] = Field((0, 1, 2), description="ids printed on the three fins")
-    tape_hsv_low: tuple[int, int, int] = Field((5, 120, 110), description="OpenCV HSV lower bound of the orange tape (H 0-179)")
+    tape_hsv_low: tuple[int, int, int] = Field((5, 150, 110), description="OpenCV HSV lower bound of the orange tape (H 0-179); "
+                                               "S >= 150: PVC tape is > 200, the fringe where skin blurs into red yarn is 120-150")
     tape_hsv_high: tuple[int, int, int] = Field((22, 255, 255), description="OpenCV HSV upper bound of the orange tape")
-    tape_min_area_px: int = Field(12, ge=1, le=100_000, description="smallest tape blob accepted (pixels); smaller blobs are noise")
+    tape_min_area_px: int = Field(40, ge=1, le=100_000, description="smallest tape blob accepted (pixels): a partly hidden 18 x 6.6 mm band "
+                                  "still shows >= 40 px at 1.6 px/mm; smaller blobs are noise")
     tape_min_solidity: float = Field(0.6, ge=0, le=1, description="smallest blob area / convex-hull area: a taped band is a solid blob, "
                                      "the thin orange fringe where a moving hand's edge blurs into red yarn is not")
     max_gap: int = Field(5, ge=0, le=100, description="interpolate gaps of at most this many frames")
