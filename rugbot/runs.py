@@ -352,6 +352,5 @@ def table2_kinematic(results: dict, sim_only: RunResult | None = None, n_boot: i
     if sim_only is not None:
         row("Sim-to-real (Group E)", "Transformer (sim-only)", "transformer", sim_only)
     t = pd.DataFrame(rows)
-    t["Train windows"] = t["Train windows"].astype(object).where(t["Train windows"].notna(), None)
-    t["Train windows"] = [None if v is None else int(v) for v in t["Train windows"]]
+    t["Train windows"] = pd.Series([None if v is None or v != v else int(v) for v in t["Train windows"]], dtype=object)
     return t

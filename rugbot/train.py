@@ -116,7 +116,7 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
     w = torch.from_numpy(class_weights(y))
     x = torch.from_numpy(windows.features)          # (n_frames, F), shared, never copied
     idx = torch.from_numpy(windows.index)            # (n, W)
-    yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
+    yt = torch.from_numpy(np.array(y, dtype=np.int64))   # a copy: pandas arrays may be read-only
     n = len(idx)
     opt = torch.optim.Adam(module.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed)

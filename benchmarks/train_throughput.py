@@ -1,0 +1,141 @@
+"""Transformer training throughput: the engine (rugbot.train) against a plain reference.
+
+The reference is the obvious PyTorch program: ``nn.TransformerEncoder`` (same sizes: d_model
+128, 2 layers, 4 heads, ff 256, dropout 0.1), a ``DataLoader`` over windows materialised as one
+(n, 11, 13) tensor, ``nn.CrossEntropyLoss(weight=...)``, Adam 1e-3, batch 512. The engine runs
+the same data and batch size on its faithful fp32 path and with each named speed option
+(bf16 autocast, centre-token-only last layer, both). Every engine configuration is trained
+with the same seeds and tested on held-out clips, so the F1 parity of each option with the
+faithful path is measured in the same run: an option "matches" when its mean test macro-F1 is
+within the seed spread of the faithful path's (max of both ranges, at least 0.01).
+
+The last line is ``RESULT train_throughput <windows/s> windows/s ratio=<best/reference> ...``
+where "best" is the fastest option that matches. Data: a toy frame table (rugbot.toy) by
+default; ``--profile quick`` uses the project's frame table instead.
+
+    .venv/bin/python benchmarks/train_throughput.py            # ~1.5 min on 2 cores
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from rugbot import metrics, toy  # noqa: E402
+from rugbot.models.transformer import TransformerNet, sinusoidal  # noqa: E402
+from rugbot.train import TrainConfig, class_weights, cpu_has_bf16, fit, predict_logits  # noqa: E402
+from rugbot.windows import from_frame_table  # noqa: E402
+
+
+class Reference(nn.Module):
+    """The obvious Transformer: linear embedding, nn.TransformerEncoder, centre-token head."""
+
+    def __init__(self, n_features=13, width=11, d=128, layers=2, heads=4, ff=256, dropout=0.1):
+        super().__init__()
+        self.k = width // 2
+        self.embed = nn.Linear(n_features, d)
+        self.register_buffer("pos", sinusoidal(width, d))
+        self.drop = nn.Dropout(dropout)
+        layer = nn.TransformerEncoderLayer(d, heads, ff, dropout=dropout, batch_first=True)
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.head = nn.Linear(d, 7)
+
+    def forward(self, x):
+        return self.head(self.encoder(self.drop(self.embed(x) + self.pos))[:, self.k])
+
+
+def train_reference(xw: np.ndarray, y: np.ndarray, epochs: int, batch: int, seed: int) -> float:
+    torch.manual_seed(seed)
+    model = Reference()
+    data = torch.utils.data.TensorDataset(torch.from_numpy(xw), torch.from_numpy(y))
+    loader = torch.utils.data.DataLoader(data, batch_size=batch, shuffle=True)
+    loss_fn = nn.CrossEntropyLoss(weight=torch.from_numpy(class_weights(y)))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+    model.train()
+    t0 = time.perf_counter()
+    for _ in range(epochs):
+        for xb, yb in loader:
+            loss = loss_fn(model(xb), yb)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return epochs * len(y) / (time.perf_counter() - t0)
+
+
+def data(args):
+    if args.profile:
+        from rugbot import data as rdata, params
+        df = rdata.frame_table(params.load(args.profile), progress=False)
+    else:
+        df = toy.frame_table(n_sim=args.sim_episodes, n_real=(4, 2, 6), frames=300, noise=1.0, seed=0)
+    w, y = from_frame_table(df, 11), df["label"].to_numpy().astype(np.int64)
+    tr = np.flatnonzero((df["split"] == "train").to_numpy())
+    te = np.flatnonzero(((df["split"] == "test") & (df["domain"] == "real")).to_numpy())
+    if args.train_windows and len(tr) > args.train_windows:
+        tr = np.sort(np.random.default_rng(0).choice(tr, args.train_windows, replace=False))
+    return w.subset(tr), y[tr], w.subset(te), y[te]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2, help="torch threads (the target is stated for 2 cores)")
+    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--batch", type=int, default=512)
+    ap.add_argument("--sim-episodes", type=int, default=36, help="toy data: sim episodes of 300 frames")
+    ap.add_argument("--train-windows", type=int, default=10_000)
+    ap.add_argument("--profile", default=None, help="use the project's frame table of this profile instead of toy data")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    t_start = time.perf_counter()
+    xtr, ytr, xte, yte = data(args)
+    print(f"data: {len(xtr)} train windows, {len(xte)} test windows, W=11, F=13, batch {args.batch}, "
+          f"{args.epochs} epochs, {args.seeds} seeds, {args.threads} threads; "
+          f"cpu bf16 (avx512_bf16/amx): {cpu_has_bf16()}, mkldnn: {torch.backends.mkldnn.is_available()}", flush=True)
+
+    ref = train_reference(xtr.batch(np.arange(len(xtr))), ytr, args.epochs, args.batch, seed=0)
+    print(f"reference (nn.TransformerEncoder + DataLoader over materialised windows): {ref:,.0f} windows/s", flush=True)
+
+    options = {"fp32": ("fp32", False), "bf16": ("bf16", False), "center": ("fp32", True), "bf16+center": ("bf16", True)}
+    res = {}
+    for name, (prec, center) in options.items():
+        wps, f1s = [], []
+        for seed in range(args.seeds):
+            torch.manual_seed(seed)
+            net = TransformerNet(13, 11, center_token_only=center)
+            cfg = TrainConfig(batch_size=args.batch, epochs=args.epochs, precision=prec, threads=args.threads)
+            h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
+            wps.append(h.windows_per_s)
+            f1s.append(metrics.macro_f1(yte, predict_logits(net, xte).argmax(1)))
+        res[name] = {"wps": float(np.median(wps)), "f1": f1s}
+        print(f"engine {name:12s}: {res[name]['wps']:8,.0f} windows/s  ratio {res[name]['wps'] / ref:5.2f}  "
+              f"test macro-F1 per seed {', '.join(f'{f:.3f}' for f in f1s)}", flush=True)
+
+    base = res["fp32"]["f1"]
+    for name, r in res.items():
+        spread = max(np.ptp(base), np.ptp(r["f1"]), 0.01)
+        r["delta"] = float(np.mean(r["f1"]) - np.mean(base))
+        r["match"] = abs(r["delta"]) <= spread
+        if name != "fp32":
+            print(f"parity {name:12s}: mean F1 {np.mean(r['f1']):.3f} vs fp32 {np.mean(base):.3f} "
+                  f"(delta {r['delta']:+.3f}, tolerance {spread:.3f}): {'matches' if r['match'] else 'DOES NOT MATCH'}")
+    best = max((n for n in res if res[n]["match"]), key=lambda n: res[n]["wps"])
+    total = time.perf_counter() - t_start
+    print(f"best matching option: {best}; total {total:.0f} s")
+    parity = " ".join(f"parity_{n.replace('+', '_')}={'yes' if r['match'] else 'no'}" for n, r in res.items() if n != "fp32")
+    f1 = " ".join(f"f1_{n.replace('+', '_')}={np.mean(r['f1']):.3f}" for n, r in res.items())
+    print(f"RESULT train_throughput {res[best]['wps']:.0f} windows/s ratio={res[best]['wps'] / ref:.2f} "
+          f"fp32_ratio={res['fp32']['wps'] / ref:.2f} best={best} reference={ref:.0f} {parity} {f1} "
+          f"threads={args.threads} seconds={total:.0f}")
+
+
+if __name__ == "__main__":
+    main()
