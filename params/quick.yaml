@@ -46,7 +46,7 @@ recordings:                 # §3.2
   val_files: null
   test_files: null
   fps: 20
-  frames_per_clip: 120     # surrogate: a clip holds as many whole knots as fit
+  frames_per_clip: 240     # surrogate: whole knots that fit; 240 gives two, so real clips hold ADVANCE too
   width: 640                # 640x480: the 18 mm markers get ~29 px (at 320x240 ~14 px, too few when tilted)
   height: 480
   surrogate:                # the demonstrator's behaviour; reasons in rugbot/params.py and surrogate.py
@@ -74,7 +74,7 @@ windows:                    # §2.1, §3.4
   width: 11
 
 train:                      # §2.4
-  batch_size: 512
+  batch_size: 128            # smaller than the paper's 512 so a few thousand windows still give ~100 steps
   lr: 0.001
   epochs: 2
   seeds: [0, 1]
