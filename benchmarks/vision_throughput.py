@@ -11,7 +11,8 @@ Frames are 640x480 RGB (the surrogate clips' size). The reference in the same ru
 encoder of the offline appearance baseline on the same frames. The last line is
 ``RESULT siglip_embed_throughput <fps> frames/s hog_fps=... paper_minutes=...`` where
 ``paper_minutes`` is the time the profile's sampled frames (probe/fusion plus test, estimated)
-would take to embed once (later runs read the cache).
+would take to embed once at the measured rate (later runs read the cache); ``cpu_s_per_frame``
+(process CPU time over all threads) does not depend on how busy the machine is.
 """
 from __future__ import annotations
 
@@ -50,10 +51,11 @@ def main():
         SiglipImageProcessorPil(size={"height": 224, "width": 224}).save_pretrained(d)
         enc = SiglipEncoder(d)
         enc(frames[:2])                                            # warm-up
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for i in range(0, len(frames), batch):
             out = enc(frames[i:i + batch])
         sig_fps = len(frames) / (time.perf_counter() - t0)
+        cpu_per_frame = (time.process_time() - c0) / len(frames)   # all threads: robust to a busy machine
     assert out.shape[1] == 768
     hog = HogEncoder(p.vision.hog_size)
     hog(frames[:2])
@@ -66,11 +68,13 @@ def main():
     s = p.recordings.split
     n = max(p.vision.probe_frames, p.vision.fusion_frames) * (1 + s.test / (s.train + s.val))
     print(f"torch threads {torch.get_num_threads()}, batch {batch}, {a.frames} frames of 640x480")
-    print(f"SigLIP base (random init, real architecture): {sig_fps:.1f} frames/s")
+    print(f"SigLIP base (random init, real architecture): {sig_fps:.2f} frames/s, {cpu_per_frame:.3f} CPU-s/frame "
+          f"(load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores)")
     print(f"HOG {p.vision.hog_size[0]}x{p.vision.hog_size[1]} (reference): {hog_fps:.1f} frames/s")
     print(f"profile {a.profile}: ~{n:.0f} frames to embed -> {n / sig_fps / 60:.1f} min SigLIP, {n / hog_fps / 60:.2f} min HOG")
     print(f"RESULT siglip_embed_throughput {sig_fps:.2f} frames/s hog_fps={hog_fps:.1f} "
-          f"paper_minutes={n / sig_fps / 60:.1f} profile={a.profile} batch={batch}")
+          f"paper_minutes={n / sig_fps / 60:.1f} cpu_s_per_frame={cpu_per_frame:.3f} "
+          f"load={os.getloadavg()[0]:.1f} profile={a.profile} batch={batch}")
 
 
 if __name__ == "__main__":

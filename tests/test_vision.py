@@ -359,3 +359,26 @@ def test_hog_descriptor_hand_computed_cases():
     enc = HogEncoder((128, 96))
     out = enc([np.zeros((72, 96, 3), np.uint8), np.full((240, 320, 3), 128, np.uint8)])
     assert out.shape == (2, hog_dim((128, 96))) == (2, 5940) and out.dtype == np.float32
+
+
+def test_wrong_weights_dir_is_marked_with_its_reason(clips, tiny_siglip, tiny_smolvlm, tmp_out):
+    from rugbot import vision
+
+    ft, cl = clips
+    t = vision.table2_rows(_params(tiny_smolvlm, tiny_siglip, eval_test=False), ft, cl, progress=False)   # swapped
+    status = dict(zip(t["Model"], t["Status"]))
+    assert status["SigLIP + Linear"].startswith(f"not run ({tiny_smolvlm}: holds model_type 'smolvlm', expected google/siglip")
+    assert status["SmolVLM zero-shot"].startswith(f"not run ({tiny_siglip}: holds model_type 'siglip', expected HuggingFaceTB/SmolVLM2")
+    assert status["HOG + Linear (offline appearance)"] == "run (not in the paper)"
+
+
+def test_clips_in_any_shape_and_bad_clip_records(clips):
+    ft, cl = clips
+    as_map = F.video_table(dict(zip(cl["clip"], cl["video"])))
+    as_records = F.video_table(cl.to_dict("records"))
+    assert list(as_map["episode"]) == list(as_records["episode"]) == list(cl["clip"])
+    assert as_records["excluded"].dtype == bool and not as_map["excluded"].any()
+    with pytest.raises(F.FramesError, match=r"clips\[0\]: needs a clip name"):
+        F.video_table([{"path_to": "x.avi"}])
+    with pytest.raises(F.FramesError, match="no real train/val frames"):
+        F.sample_frames(ft[ft["domain"] == "sim"], cl, 10, 10)
