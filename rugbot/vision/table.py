@@ -187,3 +187,50 @@ def smolvlm_answers(params: Params, frame_table: pd.DataFrame, clips, progress: 
     except (WeightsMissing, WeightsError):   # run() says which and why
         return None
     return answer_table(smoke, ans)
+
+
+def merge_table2(table2: pd.DataFrame, vis: "VisionResults | pd.DataFrame") -> pd.DataFrame:
+    """Fill the vision rows of the kinematic Table 2 (:func:`rugbot.runs.table2_kinematic`) with ours.
+
+    The kinematic table has one row per model with ``Test macro-F1``, ``95% CI`` and
+    ``Val macro-F1`` columns and keeps a placeholder row for each of the paper's four vision rows.
+    Each placeholder gets our Input, train-frame count, validation macro-F1 (the paper's ``*``
+    metric; SmolVLM: its smoke-test macro-F1) and test macro-F1; the HOG row (not in the paper) is
+    inserted after them. A ``Status`` column is added: "run" for the kinematic rows, ours for the
+    vision rows (e.g. ``not run (weights not present: weights/siglip-base-patch16-224)``).
+    """
+    vt = vis.table if isinstance(vis, VisionResults) else vis
+    out = table2.copy()
+    if "Status" not in out.columns:
+        out["Status"] = "run"
+    val = {m: r for m, r in zip(vt["Model"], vt.to_dict("records")) if r["Split"] != "test"}
+    test = {m: r for m, r in zip(vt["Model"], vt.to_dict("records")) if r["Split"] == "test"}
+
+    def filled(model: str, base: dict) -> dict:
+        r = dict(base)
+        v = val[model]
+        t = test.get(model)
+        r.update({"Group": GROUP, "Model": model, "Input": v["Input"], "Train windows": v["Train windows"],
+                  "Val macro-F1": v["F1"], "Test macro-F1": t["F1"] if t is not None else np.nan,
+                  "Paper F1": v["Paper F1"], "Status": v["Status"]})
+        if "95% CI" in r:
+            r["95% CI"] = "" if v["Status"].startswith("run") else "not run"
+        if model == "SmolVLM zero-shot" and v["Status"].startswith("run"):
+            r["Status"] = f"run; {v['Split']}"
+        return r
+
+    rows, last_vision = [], None
+    for r in out.to_dict("records"):
+        if r.get("Group") == GROUP and r["Model"] in val:
+            rows.append(filled(r["Model"], r))
+            last_vision = len(rows)
+        else:
+            rows.append(r)
+    extra = [m for m in val if m not in {r["Model"] for r in rows}]
+    template = {c: (np.nan if c.endswith("F1") else "") for c in out.columns}
+    new = [filled(m, template) for m in extra]
+    at = last_vision if last_vision is not None else len(rows)
+    rows = rows[:at] + new + rows[at:]
+    merged = pd.DataFrame(rows, columns=list(out.columns))
+    merged["Train windows"] = pd.Series([None if v is None or v != v else int(v) for v in merged["Train windows"]], dtype=object)
+    return merged
