@@ -22,6 +22,7 @@ import contextlib
 import io
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,6 +113,8 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
         val: tuple[Windows, np.ndarray] | None = None, progress: bool = True, desc: str = "train") -> History:
     """Train ``module`` in place on ``windows`` / ``y`` with weighted cross-entropy (eq. 2)."""
     set_threads(cfg.threads)
+    if cfg.precision == "bf16" and not cpu_has_bf16():
+        warnings.warn("train.precision=bf16 on a CPU without avx512_bf16/AMX: autocast emulates bf16 and may be slower than fp32")
     torch.manual_seed(seed)
     w = torch.from_numpy(class_weights(y))
     x = torch.from_numpy(windows.features)          # (n_frames, F), shared, never copied
