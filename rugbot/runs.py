@@ -354,3 +354,25 @@ def table2_kinematic(results: dict, sim_only: RunResult | None = None, n_boot: i
     t = pd.DataFrame(rows)
     t["Train windows"] = pd.Series([None if v is None or v != v else int(v) for v in t["Train windows"]], dtype=object)
     return t
+
+
+def plot_curves(results: dict):
+    """Training loss and validation macro-F1 per epoch of every neural run in ``results``."""
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.6))
+    for key, r in results.items():
+        h = r.history
+        if not h.get("loss"):
+            continue                                   # logistic regression: no epochs
+        name = models.LABELS.get(r.spec["model"], r.spec["model"])
+        ep = np.arange(1, len(h["loss"]) + 1)
+        ax.plot(ep, h["loss"], marker="o", label=name)
+        bx.plot(ep[:len(h["val_f1"])], h["val_f1"], marker="o", label=f"{name} (test {r.macro_f1:.3f})")
+    ax.set(xlabel="epoch", ylabel="weighted cross-entropy (eq. 2)", title="training loss")
+    bx.set(xlabel="epoch", ylabel="macro-F1", title="validation macro-F1 (real val clips)", ylim=(0, 1))
+    for a in (ax, bx):
+        a.legend(fontsize=8)
+        a.xaxis.get_major_locator().set_params(integer=True)
+    fig.tight_layout()
+    return fig
