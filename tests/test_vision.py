@@ -410,4 +410,6 @@ def test_merge_into_the_kinematic_table2(clips, tmp_path, tmp_out):
     assert hog["Test macro-F1"] == t[(t.Model == hog.Model) & (t.Split == "test")]["F1"].iloc[0]
     assert hog["Train windows"] > 0 and hog["Group"] == "Vision (Group C)"
     assert m.iloc[1]["Status"].startswith("not run (weights not present") and m.iloc[1]["95% CI"] == "not run"
+    lo, hi = vis.ci["HOG + Linear (offline appearance)"]          # one test clip: the interval is the point
+    assert hog["95% CI"] == f"{lo:.3f}–{hi:.3f}" and abs(lo - hog["Test macro-F1"]) < 1e-9
     assert m.iloc[1]["Paper F1"] == 0.670 and m.iloc[1]["Input"] == "768-d"

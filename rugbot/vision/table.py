@@ -40,6 +40,7 @@ class VisionResults:
     notes: list[str] = field(default_factory=list)   # what ran, what did not and why, frame counts
     answers: pd.DataFrame | None = None     # SmolVLM raw answers (None when it did not run)
     frames: pd.DataFrame | None = None      # the sampled probe/fusion/test frames
+    ci: dict = field(default_factory=dict)  # model -> 95% bootstrap interval of test macro-F1 over test clips
 
     def not_run(self) -> pd.DataFrame:
         return self.table[~self.table["Status"].str.startswith("run")]
@@ -73,8 +74,11 @@ def shown(path) -> str:
         return str(path)
 
 
-def _eval_rows(model, inp, head_kind, vp, seed, X, ok, fr, mask, paper_key, status="run") -> list[dict]:
-    """Fit one head on the train rows of ``mask`` and score it on val (and test) rows."""
+def _eval_rows(model, inp, head_kind, vp, seed, X, ok, fr, mask, paper_key, status="run", ci=None, n_boot=0) -> list[dict]:
+    """Fit one head on the train rows of ``mask`` and score it on val (and test) rows.
+
+    ``ci`` (a dict) receives the 95% interval of the test macro-F1 over test clips (``n_boot`` resamples).
+    """
     sel = mask & ok
     tr = sel & (fr["split"] == "train").to_numpy()
     y = fr["label"].to_numpy()
@@ -88,6 +92,13 @@ def _eval_rows(model, inp, head_kind, vp, seed, X, ok, fr, mask, paper_key, stat
         ev = sel & (fr["split"] == split).to_numpy()
         if split == "test" and not vp.eval_test:
             continue
+        if split == "test" and ev.any() and ci is not None and n_boot > 0:
+            from threadpoolctl import threadpool_limits
+
+            from rugbot.metrics import bootstrap_ci
+            with threadpool_limits(1):
+                pred = head.predict(np.asarray(X[ev], np.float32))
+            ci[model] = bootstrap_ci(y[ev], pred, fr["episode"].to_numpy()[ev], n_boot=n_boot, seed=seed)
         out.append(_row(model, inp, int(tr.sum()), H.score(head, X[ev], y[ev]) if ev.any() else np.nan, marker,
                         paper.TABLE2.get(paper_key, np.nan) if split == "val" else np.nan,
                         st if ev.any() else f"not run (no decoded {split} frames)"))
@@ -107,6 +118,8 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
              + (f", {counts.get('test', 0)} test-clip frames at the same rate" if vp.eval_test else "")
              + f" (by split: {', '.join(f'{k} {v}' for k, v in sorted(counts.items()))})."]
     rows: list[dict] = []
+    ci: dict = {}
+    boot = dict(ci=ci, n_boot=params.train.bootstrap)
 
     # SigLIP probes and fusion
     sig_dir = F.resolve(vp.siglip_dir)
@@ -115,10 +128,10 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
         notes.append(f"SigLIP ({shown(sig_dir)}): {emb.X.shape[1]}-d embeddings, {'loaded from the cache' if emb.cached else 'computed'}; "
                      f"{emb.report.line()}.")
         d = emb.X.shape[1]
-        rows += _eval_rows("SigLIP + Linear", f"{d}-d", "linear", vp, seed, emb.X, emb.ok, fr, probe, "siglip_linear")
-        rows += _eval_rows("SigLIP + MLP", f"{d}-d", "mlp", vp, seed, emb.X, emb.ok, fr, probe, "siglip_mlp")
+        rows += _eval_rows("SigLIP + Linear", f"{d}-d", "linear", vp, seed, emb.X, emb.ok, fr, probe, "siglip_linear", **boot)
+        rows += _eval_rows("SigLIP + MLP", f"{d}-d", "mlp", vp, seed, emb.X, emb.ok, fr, probe, "siglip_mlp", **boot)
         Xf = H.fuse(emb.X, F.kinematics(fr))
-        rows += _eval_rows("Fusion (SigLIP+kin)", f"{Xf.shape[1]}-d", "fusion", vp, seed, Xf, emb.ok, fr, fusion, "fusion")
+        rows += _eval_rows("Fusion (SigLIP+kin)", f"{Xf.shape[1]}-d", "fusion", vp, seed, Xf, emb.ok, fr, fusion, "fusion", **boot)
     except (WeightsMissing, WeightsError) as e:
         status = _not_run(e)
         notes.append(f"SigLIP rows not run: {_rel(e)}. See the README (vision weights) for how to place them.")
@@ -151,14 +164,14 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
     notes.append(f"HOG + Linear (offline appearance baseline, not in the paper): {hog.X.shape[1]}-d HOG of "
                  f"{vp.hog_size[0]}x{vp.hog_size[1]} grey frames; {hog.report.line()}.")
     rows += _eval_rows("HOG + Linear (offline appearance)", f"HOG {hog.X.shape[1]}-d", "linear", vp, seed,
-                       hog.X, hog.ok, fr, probe, "", status="run (not in the paper)")
+                       hog.X, hog.ok, fr, probe, "", status="run (not in the paper)", **boot)
 
     table = pd.DataFrame(rows, columns=list(COLUMNS))
     # ints, or None where nothing was trained (SmolVLM, rows not run): object, so csv/md show a blank
     table["Train windows"] = pd.Series([None if v is None or v != v else int(v) for v in table["Train windows"]], dtype=object)
     table["_o"] = [1 if s == "test" else 0 for s in table["Split"]]
     table = table.sort_values("_o", kind="stable").drop(columns="_o").reset_index(drop=True)
-    return VisionResults(table=table, notes=notes, answers=answers_df, frames=fr)
+    return VisionResults(table=table, notes=notes, answers=answers_df, frames=fr, ci=ci)
 
 
 def answer_table(frames: pd.DataFrame, answers: list) -> pd.DataFrame:
@@ -195,11 +208,13 @@ def merge_table2(table2: pd.DataFrame, vis: "VisionResults | pd.DataFrame") -> p
     The kinematic table has one row per model with ``Test macro-F1``, ``95% CI`` and
     ``Val macro-F1`` columns and keeps a placeholder row for each of the paper's four vision rows.
     Each placeholder gets our Input, train-frame count, validation macro-F1 (the paper's ``*``
-    metric; SmolVLM: its smoke-test macro-F1) and test macro-F1; the HOG row (not in the paper) is
+    metric; SmolVLM: its smoke-test macro-F1), test macro-F1 and its 95% interval over test clips
+    (``train.bootstrap`` resamples, as the kinematic rows); the HOG row (not in the paper) is
     inserted after them. A ``Status`` column is added: "run" for the kinematic rows, ours for the
     vision rows (e.g. ``not run (weights not present: weights/siglip-base-patch16-224)``).
     """
     vt = vis.table if isinstance(vis, VisionResults) else vis
+    cis = vis.ci if isinstance(vis, VisionResults) else {}
     out = table2.copy()
     if "Status" not in out.columns:
         out["Status"] = "run"
@@ -214,7 +229,9 @@ def merge_table2(table2: pd.DataFrame, vis: "VisionResults | pd.DataFrame") -> p
                   "Val macro-F1": v["F1"], "Test macro-F1": t["F1"] if t is not None else np.nan,
                   "Paper F1": v["Paper F1"], "Status": v["Status"]})
         if "95% CI" in r:
-            r["95% CI"] = "" if v["Status"].startswith("run") else "not run"
+            lo_hi = cis.get(model)
+            r["95% CI"] = (f"{lo_hi[0]:.3f}–{lo_hi[1]:.3f}" if lo_hi is not None and np.isfinite(lo_hi).all() else "") \
+                if v["Status"].startswith("run") else "not run"
         if model == "SmolVLM zero-shot" and v["Status"].startswith("run"):
             r["Status"] = f"run; {v['Split']}"
         return r
