@@ -190,3 +190,16 @@ def test_tape_fallback_takes_a_solid_band_and_ignores_a_thin_orange_fringe(calib
     assert d.source == "tape" and np.hypot(*(np.array(d.tape_centre) - c)) < 1.0
     want = c - calib.tape_tip_px * hd                       # the tip lies beyond the band, away from the handle
     assert np.hypot(*(np.array(d.tip) - want)) < 1.5
+
+
+def test_a_marker_whose_homography_throws_the_tip_impossibly_far_is_dropped(calib_path):
+    calib = load_calibration(calib_path)
+    tr = HookTracker(calib, P.tracking)
+    square = np.array([[300.0, 200.0], [330.0, 200.0], [330.0, 230.0], [300.0, 230.0]])
+    assert tr.plausible(0, square)
+    # a marker seen in strong (mis-estimated) perspective: the tip lies near the homography's vanishing line
+    H = np.array([[30.0, 0, 300], [0, 30.0, 200], [0.3, 0, 1.0]])
+    q = np.array([[0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]]) @ H.T
+    skewed = q[:, :2] / q[:, 2:]
+    tip, _ = tr.tip_from_marker(0, skewed)
+    assert np.linalg.norm(tip - skewed.mean(0)) > 500 and not tr.plausible(0, skewed)

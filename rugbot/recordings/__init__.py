@@ -42,7 +42,7 @@ log = logging.getLogger("rugbot.recordings")
 VIDEO_SUFFIXES = (".mp4", ".avi")
 CLIP_COLUMNS = ("clip", "source", "split", "video", "labels", "calibration", "truth", "frames",
                 "aruco", "tape", "interp", "untracked", "coverage", "excluded", "reason", "track")
-TRACKER_VERSION = 2  # bump when the tracker's output for the same inputs changes
+TRACKER_VERSION = 3  # bump when the tracker's output for the same inputs changes
 
 
 class RecordingsError(ValueError):

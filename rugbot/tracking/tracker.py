@@ -74,6 +74,20 @@ class HookTracker:
         d = pts[1] - pts[0]
         return pts[0], d / (np.linalg.norm(d) + 1e-12)
 
+    def plausible(self, marker_id: int, corners: np.ndarray) -> bool:
+        """Whether a marker's tip estimate is geometrically possible.
+
+        The tip is rigidly attached to the fin, |tip_uv - centre| marker sides away; seen from any
+        angle it cannot project farther from the marker than that many of the marker's longest
+        image sides (with 25% slack for perspective). A blurred, nearly edge-on marker whose
+        homography throws the tip farther is dropped (and the tape fallback gets its turn).
+        """
+        tip, _ = self.tip_from_marker(marker_id, corners)
+        u, v = self.calib.marker_tip_uv[marker_id]
+        side = float(np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1).max())
+        reach = 1.25 * float(np.hypot(u - 0.5, v - 0.5)) * side
+        return bool(np.isfinite(tip).all() and np.linalg.norm(tip - corners.mean(axis=0)) <= reach)
+
     # -- orange tape -----------------------------------------------------------------------
     def tape(self, bgr: np.ndarray):
         """(centre, unit long axis, area) of the largest solid tape-coloured blob, or None."""
@@ -107,7 +121,7 @@ class HookTracker:
     # -- one frame -------------------------------------------------------------------------
     def detect(self, bgr: np.ndarray) -> Detection:
         gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        found = self.markers(gray)
+        found = [(i, c) for i, c in self.markers(gray) if self.plausible(i, c)]
         if found:
             tips, dirs = zip(*(self.tip_from_marker(i, c) for i, c in found))
             tip = np.mean(tips, axis=0)
