@@ -101,23 +101,34 @@ def main(argv=None):
           f"{args.epochs} epochs, {args.seeds} seeds, {args.threads} threads; "
           f"cpu bf16 (avx512_bf16/amx): {cpu_has_bf16()}, mkldnn: {torch.backends.mkldnn.is_available()}", flush=True)
 
-    ref = train_reference(xtr.batch(np.arange(len(xtr))), ytr, args.epochs, args.batch, seed=0)
-    print(f"reference (nn.TransformerEncoder + DataLoader over materialised windows): {ref:,.0f} windows/s", flush=True)
-
+    # Interleaved by seed (reference, then every engine configuration), so a busy machine slows all
+    # of them alike; windows/s is wall-clock, cpu = windows per process-CPU-second (robust on a busy box).
     options = {"fp32": ("fp32", False), "bf16": ("bf16", False), "center": ("fp32", True), "bf16+center": ("bf16", True)}
-    res = {}
-    for name, (prec, center) in options.items():
-        wps, f1s = [], []
-        for seed in range(args.seeds):
+    res = {n: {"wps": [], "cpu": [], "f1": []} for n in ["reference", *options]}
+    xw = xtr.batch(np.arange(len(xtr)))                   # the reference's materialised windows
+    for seed in range(args.seeds):
+        c0 = time.process_time()
+        res["reference"]["wps"].append(train_reference(xw, ytr, args.epochs, args.batch, seed))
+        res["reference"]["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))
+        for name, (prec, center) in options.items():
             torch.manual_seed(seed)
             net = TransformerNet(13, 11, center_token_only=center)
             cfg = TrainConfig(batch_size=args.batch, epochs=args.epochs, precision=prec, threads=args.threads)
+            c0 = time.process_time()
             h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
-            wps.append(h.windows_per_s)
-            f1s.append(metrics.macro_f1(yte, predict_logits(net, xte).argmax(1)))
-        res[name] = {"wps": float(np.median(wps)), "f1": f1s}
-        print(f"engine {name:12s}: {res[name]['wps']:8,.0f} windows/s  ratio {res[name]['wps'] / ref:5.2f}  "
-              f"test macro-F1 per seed {', '.join(f'{f:.3f}' for f in f1s)}", flush=True)
+            res[name]["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))
+            res[name]["wps"].append(h.windows_per_s)
+            res[name]["f1"].append(metrics.macro_f1(yte, predict_logits(net, xte).argmax(1)))
+    for r in res.values():
+        r["wps"], r["cpu"] = float(np.median(r["wps"])), float(np.median(r["cpu"]))
+    ref, ref_cpu = res["reference"]["wps"], res["reference"]["cpu"]
+    res.pop("reference")
+    print(f"reference (nn.TransformerEncoder + DataLoader over materialised windows): {ref:8,.0f} windows/s "
+          f"({ref_cpu:,.0f} per CPU-s)")
+    for name, r in res.items():
+        print(f"engine {name:12s}: {r['wps']:8,.0f} windows/s  ratio {r['wps'] / ref:5.2f}  "
+              f"({r['cpu']:,.0f} per CPU-s, ratio {r['cpu'] / ref_cpu:5.2f})  "
+              f"test macro-F1 per seed {', '.join(f'{f:.3f}' for f in r['f1'])}", flush=True)
 
     base = res["fp32"]["f1"]
     for name, r in res.items():
@@ -133,7 +144,8 @@ def main(argv=None):
     parity = " ".join(f"parity_{n.replace('+', '_')}={'yes' if r['match'] else 'no'}" for n, r in res.items() if n != "fp32")
     f1 = " ".join(f"f1_{n.replace('+', '_')}={np.mean(r['f1']):.3f}" for n, r in res.items())
     print(f"RESULT train_throughput {res[best]['wps']:.0f} windows/s ratio={res[best]['wps'] / ref:.2f} "
-          f"fp32_ratio={res['fp32']['wps'] / ref:.2f} best={best} reference={ref:.0f} {parity} {f1} "
+          f"fp32_ratio={res['fp32']['wps'] / ref:.2f} best={best} reference={ref:.0f} "
+          f"cpu_ratio={res[best]['cpu'] / ref_cpu:.2f} fp32_cpu_ratio={res['fp32']['cpu'] / ref_cpu:.2f} {parity} {f1} "
           f"threads={args.threads} seconds={total:.0f}")
 
 
