@@ -26,7 +26,7 @@ from rugbot.models import LABELS as MODEL_LABELS
 from rugbot.params import Params
 from rugbot.report import to_markdown
 
-YES, NO, NOT_RUN = "yes", "no", "not run"
+YES, NO, NOT_RUN, COMPARED = "yes", "no", "not run", "not judged"
 
 
 def _stored(params: Params, frame_table: pd.DataFrame) -> dict[str, dict]:
@@ -66,8 +66,9 @@ def claims(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, n_boo
                          criterion="paper value inside our 95% CI"))
 
     def statement(section, claim, paper_s, ours_s, ok, criterion):
+        holds = NOT_RUN if ok is None else COMPARED if ok is COMPARED else (YES if ok else NO)
         rows.append(dict(section=section, claim=claim, paper=paper_s, ours=ours_s if ok is not None else "—",
-                         holds=NOT_RUN if ok is None else (YES if ok else NO), criterion=criterion))
+                         holds=holds, criterion=criterion))
 
     f1 = lambda d, k: d[k].macro_f1 if k in d else None   # noqa: E731
     t2, t3, t4, ro, sd = res["table2"], res["table3"], res["table4"], res["real_only_models"], res["seeds"]
@@ -76,8 +77,7 @@ def claims(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, n_boo
     for m in params.experiments.models:
         number("Table 2", f"{MODEL_LABELS[m]}, mixed, test macro-F1", paper.TABLE2[m], t2.get((m,)))
     vision = _vision_rows(out_dir)
-    for key, label in (("siglip_linear", "SigLIP + Linear"), ("siglip_mlp", "SigLIP + MLP"), ("fusion", "Fusion (SigLIP+kin)"),
-                       ("smolvlm", "SmolVLM zero-shot")):
+    for key, label in zip(("siglip_linear", "siglip_mlp", "fusion", "smolvlm"), VISION_ROWS):
         v = vision.get(label)
         statement("Table 2", f"{label}, macro-F1 (validation*; SmolVLM: 64-frame smoke test)", _fmt(paper.TABLE2[key]),
                   _fmt(v) if v is not None else "—", None if v is None else abs(v - paper.TABLE2[key]) <= 0.05,
@@ -93,10 +93,11 @@ def claims(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, n_boo
               f"{a:.3f} → {b:.3f} ({b - a:+.3f})" if a is not None and b is not None else "",
               None if a is None or b is None else b > a, "window-11 F1 > per-frame F1")
     kin = [f1(t2, (m,)) for m in ("logreg_frame", "logreg_window", "conv1d", "transformer")]
-    vis = [v for k, v in vision.items() if v is not None]
-    ok = None if None in kin or not vis else min(kin) > max(vis)
+    vis = {k: v for k, v in vision.items() if v is not None}
+    ok = None if None in kin or not vis else min(kin) > max(vis.values())
     statement("§4.1", "every kinematic model but the LSTM beats every vision row", "min 0.791 > max 0.709",
-              f"min {min(kin):.3f} > max {max(vis):.3f}" if ok is not None else "", ok, "min(kinematic, LSTM aside) > max(vision)")
+              f"min {min(kin):.3f} vs max {max(vis.values()):.3f} (vision rows run here: {', '.join(vis)})" if ok is not None else "",
+              ok, "min(kinematic test F1, LSTM aside) > max(vision val F1), over the vision rows that ran (the offline HOG row included)")
 
     # Table 3 and §4.2.
     for reg, tag in (("mixed", "mixed"), ("real_only", "real-only")):
@@ -179,40 +180,42 @@ def claims(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, n_boo
     # §3.2 tracking coverage.
     cov = _coverage(out_dir)
     statement("§3.2", "a representative clip is ≈87% tracked", "87.2% (43.6% ArUco, 40.9% tape, 2.7% interpolated)",
-              cov or "", None if cov is None else True, "reported for comparison; the surrogate is not tuned to it")
+              cov or "", None if cov is None else COMPARED, "shown for comparison only: the surrogate's coverage is not tuned to it")
     return pd.DataFrame(rows)
 
 
+VISION_ROWS = ("SigLIP + Linear", "SigLIP + MLP", "Fusion (SigLIP+kin)", "SmolVLM zero-shot")
+OFFLINE_VISION_ROW = "HOG + Linear (offline appearance)"
+
+
 def _vision_rows(out_dir) -> dict[str, float | None]:
-    """Vision rows of ``table2_models.csv`` as written by section 04 (None where not run)."""
+    """Validation macro-F1 of the vision rows of ``table2_models.csv`` as written by section 04
+    (None where not run), the paper's four and our offline appearance row."""
     p = Path(out_dir) / "table2_models.csv"
     if not p.exists():
         return {}
     t = pd.read_csv(p)
-    f1_col = next((c for c in t.columns if c.lower().startswith(("f1", "test macro-f1", "macro-f1"))), None)
-    if f1_col is None or "Model" not in t.columns:
+    if "Model" not in t.columns or "Val macro-F1" not in t.columns:
         return {}
     out = {}
-    for label in ("SigLIP + Linear", "SigLIP + MLP", "Fusion (SigLIP+kin)", "SmolVLM zero-shot"):
-        row = t[t["Model"].astype(str).str.startswith(label.split(" (")[0])]
-        v = pd.to_numeric(row[f1_col], errors="coerce").dropna() if len(row) else pd.Series(dtype=float)
+    for label in VISION_ROWS + (OFFLINE_VISION_ROW,):
+        v = pd.to_numeric(t.loc[t["Model"] == label, "Val macro-F1"], errors="coerce").dropna()
         out[label] = float(v.iloc[0]) if len(v) else None
     return out
 
 
 def _coverage(out_dir) -> str | None:
+    """Our pooled and median-clip coverage from ``coverage.csv`` (section 02)."""
     p = Path(out_dir) / "coverage.csv"
     if not p.exists():
         return None
-    t = pd.read_csv(p)
-    col = next((c for c in t.columns if c.lower() in ("covered", "coverage", "covered %", "coverage %")), None)
-    if col is None:
+    t = pd.read_csv(p).set_index("clip")
+    rows = {k: t.loc[k] for k in t.index if str(k).startswith("ours:")}
+    if not rows:
         return None
-    v = pd.to_numeric(t[col], errors="coerce").dropna()
-    if not len(v):
-        return None
-    scale = 100 if v.max() <= 1.0 else 1
-    return f"median clip {v.median() * scale:.1f}% (range {v.min() * scale:.1f}–{v.max() * scale:.1f}%, {len(v)} rows)"
+    fmt = lambda r: (f"{r['coverage_%']:.1f}% ({r['aruco_%']:.1f}% ArUco, {r['tape_%']:.1f}% tape, "   # noqa: E731
+                     f"{r['interp_%']:.1f}% interpolated)")
+    return "; ".join(f"{k.removeprefix('ours: ')}: {fmt(r)}" for k, r in rows.items())
 
 
 def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source: str) -> Path:
@@ -234,7 +237,8 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
         "A single number *holds* when the paper's value lies inside our 95% bootstrap interval over test clips; "
         "a statement holds when the criterion in its row is true on our numbers.",
         "",
-        f"Claims: {len(c)}; hold: {counts.get(YES, 0)}; do not hold: {counts.get(NO, 0)}; not run: {counts.get(NOT_RUN, 0)}.",
+        f"Claims: {len(c)}; hold: {counts.get(YES, 0)}; do not hold: {counts.get(NO, 0)}; not run: {counts.get(NOT_RUN, 0)}; "
+        f"shown without a verdict: {counts.get(COMPARED, 0)}.",
         "",
         to_markdown(c),
     ]

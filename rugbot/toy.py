@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, N_FEATURES, SIM_ONLY_MASK
+from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, N_FEATURES, REAL_ZERO_MASK
 from rugbot.taxonomy import N_CLASSES
 
 
@@ -41,7 +41,7 @@ def frame_table(n_sim: int = 8, n_real: tuple[int, int, int] = (4, 2, 3), frames
     for domain, source, ep, split in specs:
         x, y = _episode(rng, levels, frames, noise)
         if domain == "real":
-            x[:, SIM_ONLY_MASK] = 0.0
+            x[:, REAL_ZERO_MASK] = 0.0
         d = pd.DataFrame(x, columns=list(FEATURE_NAMES))
         d.insert(0, "label", y.astype(np.int64))
         d.insert(0, "split", split)

@@ -1,3 +1,4 @@
+import contextlib
 import os
 
 import pytest
@@ -6,10 +7,48 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
 
+@contextlib.contextmanager
+def env(**values):
+    """Set environment variables for a block (papermill kernels inherit them), then restore."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update({k: str(v) for k, v in values.items()})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 @pytest.fixture
 def tmp_out(tmp_path, monkeypatch):
     """Isolated output and cache folders, inherited by papermill kernels too."""
     out, cache = tmp_path / "out", tmp_path / "cache"
     monkeypatch.setenv("RUGBOT_OUT", str(out))
     monkeypatch.setenv("RUGBOT_CACHE", str(cache))
+    return out
+
+
+@pytest.fixture(scope="session")
+def quick_cache(tmp_path_factory):
+    """One cache for the quick-profile data and runs, shared by every test that reads them."""
+    return tmp_path_factory.mktemp("quick-cache")
+
+
+@pytest.fixture(scope="session")
+def quick_paper(quick_cache, tmp_path_factory):
+    """The whole paper at quick scale, exactly as `make quick` runs it (the master notebook through
+    papermill), once per test session. Returns the output folder; section tests read from it."""
+    import papermill as pm
+
+    from rugbot.runner import NOTEBOOKS_DIR
+
+    out = tmp_path_factory.mktemp("quick-out")
+    (out / "executed").mkdir()
+    with env(RUGBOT_CACHE=quick_cache, RUGBOT_OUT=out):
+        pm.execute_notebook(str(NOTEBOOKS_DIR / "00_paper.ipynb"), str(out / "executed" / "00_paper.ipynb"),
+                            parameters={"profile": "quick"}, kernel_name="python3", cwd=str(NOTEBOOKS_DIR),
+                            progress_bar=False)
     return out

@@ -1,6 +1,8 @@
 """Source notebooks: valid, without outputs, with a papermill `parameters` cell; the runner runs them."""
 import json
+import re
 
+import numpy as np
 import pytest
 
 from rugbot import runner
@@ -57,3 +59,54 @@ def test_a_failing_section_stops_the_run_naming_notebook_and_cell(tmp_out, tmp_p
     m = json.loads((tmp_out / "MANIFEST.json").read_text())
     assert m["notebooks"]["01_ok"]["status"] == "ok" and m["notebooks"]["02_broken"]["status"] == "failed"
     assert "03_never" not in m["notebooks"]
+
+
+SECTIONS = ("01_taxonomy", "02_tracking", "03_sim", "04_model_comparison", "05_ablation", "06_sim_to_real",
+            "07_seeds", "08_confusion_matrix")
+
+
+def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
+    m = json.loads((quick_paper / "MANIFEST.json").read_text())
+    assert m["profile"] == "quick" and list(m["notebooks"]) == list(SECTIONS)
+    assert all(v["status"] == "ok" and v["seconds"] > 0 for v in m["notebooks"].values())
+    for name in SECTIONS + ("00_paper",):
+        nb = json.loads((quick_paper / "executed" / f"{name}.ipynb").read_text())
+        errors = [o for c in nb["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
+        assert not errors, name
+    report = (quick_paper / "REPRODUCTION.md").read_text()
+    assert "The real split here is the surrogate demonstrator" in report
+    n_claims, not_run = map(int, re.search(r"Claims: (\d+);.*not run: (\d+);", report).groups())
+    assert report.count("\n| ") == n_claims + 1 and n_claims > 40
+    # without local weights only the four pretrained vision rows are not run
+    assert not_run == 4 and "| 87.2% (43.6% ArUco" in report and "median clip" in report
+
+
+@pytest.mark.parametrize("name,rows", [("table3_ablation", 7), ("table4_regimes", 3), ("table4_real_only_models", 5), ("seeds", 4),
+                                       ("fig6_per_class", 7)])
+def test_experiment_tables_are_written(quick_paper, name, rows):
+    import pandas as pd
+    t = pd.read_csv(quick_paper / f"{name}.csv")
+    assert len(t) == rows
+    md = (quick_paper / f"{name}.md").read_text()
+    assert md.count("\n") == rows + 2
+
+
+def test_ablation_table_deltas_are_against_the_regime_baseline(quick_paper):
+    import pandas as pd
+    t = pd.read_csv(quick_paper / "table3_ablation.csv")
+    for tag in ("Mixed", "Real-only"):
+        base = t.loc[t["Ablation"] == "Full baseline", f"{tag} F1"].iloc[0]
+        rest = t[t["Ablation"] != "Full baseline"]
+        assert np.allclose(rest[f"{tag} Δ"], rest[f"{tag} F1"] - base)
+    # zeroing columns that are already zero in every real row changes nothing: the same run
+    real = t.set_index("Ablation")["Real-only Δ"]
+    assert real["No hook orient."] == 0 and real["No arm joints"] == 0
+
+
+def test_figure6_is_a_real_confusion_matrix(quick_paper):
+    from PIL import Image
+    im = np.asarray(Image.open(quick_paper / "fig6_confusion.png").convert("RGB"))
+    assert im.shape[1] > 1000 and len(np.unique(im.reshape(-1, 3), axis=0)) > 200
+    import pandas as pd
+    off = pd.read_csv(quick_paper / "fig6_confusions.csv")
+    assert len(off) == 42 and off["fraction of true row"].is_monotonic_decreasing

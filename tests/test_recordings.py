@@ -136,8 +136,8 @@ def test_annotator_jitter_moves_boundaries_by_a_few_frames_and_keeps_rows_tiling
 # rendered clips, ingestion and the frame table (one quick render set shared by these tests)
 # ---------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def quick_cache(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
+def quick_clips(quick_cache):
+    cache = quick_cache                       # the session's quick cache: clips are rendered once per test run
     old = os.environ.get("RUGBOT_CACHE")
     os.environ["RUGBOT_CACHE"] = str(cache)
     try:
@@ -151,9 +151,9 @@ def quick_cache(tmp_path_factory):
 
 
 @pytest.fixture
-def quick(quick_cache, monkeypatch):
-    monkeypatch.setenv("RUGBOT_CACHE", str(quick_cache[0]))
-    return quick_cache[1]
+def quick(quick_clips, monkeypatch):
+    monkeypatch.setenv("RUGBOT_CACHE", str(quick_clips[0]))
+    return quick_clips[1]
 
 
 def test_surrogate_clips_are_real_videos_with_labels_and_coverage(quick):
@@ -243,12 +243,10 @@ def test_missing_calibration_excludes_every_clip_naming_it(quick, tmp_path):
     assert cl["excluded"].all() and "calibration.json: calibration file not found" in cl["reason"].iloc[0]
 
 
-def test_notebook_02_executes_in_the_quick_profile(quick, tmp_path, monkeypatch):
-    from rugbot import runner
-    out = tmp_path / "out"
-    monkeypatch.setenv("RUGBOT_OUT", str(out))
-    m = runner.run_paper("quick", only=["02"], progress=False)
-    assert m["notebooks"]["02_tracking"]["status"] == "ok"
+def test_notebook_02_executes_in_the_quick_profile(quick_paper):
+    import json
+    out = quick_paper
+    assert json.loads((out / "MANIFEST.json").read_text())["notebooks"]["02_tracking"]["status"] == "ok"
     for f in ("fig4_tracking.png", "coverage.csv", "coverage.md", "tracking_error.csv", "tracking_error.md"):
         assert (out / f).stat().st_size > 100, f
     cov = pd.read_csv(out / "coverage.csv")

@@ -120,17 +120,24 @@ def test_run_many_one_run_per_core_matches_sequential(tmp_path, monkeypatch, tab
     assert all(r.cached for r in runs.run_many(specs, table, workers=2, progress=False))
 
 
-def test_notebook_04_executes_in_the_quick_profile(tmp_out):
+def test_notebook_04_executes_in_the_quick_profile(quick_paper):
     import pandas as pd
 
-    from rugbot import paper, runner
-    m = runner.run_paper("quick", only=["04"], progress=False)
-    assert m["notebooks"]["04_model_comparison"]["status"] == "ok"
-    t = pd.read_csv(tmp_out / "table2_models.csv")
-    assert (tmp_out / "table2_models.md").read_text().count("\n") == len(t) + 2
+    from rugbot import paper
+    out = quick_paper
+    t = pd.read_csv(out / "table2_models.csv")
+    assert (out / "table2_models.md").read_text().count("\n") == len(t) + 2
     kin = t[t["Group"] == "Kinematic (Group A)"]
     assert list(kin["Model"]) == ["LogReg (per-frame)", "LogReg (window-11)", "LSTM", "Conv1D", "Transformer"]
     assert list(kin["Input"]) == ["13-d", "143-d", "[11,13]", "[11,13]", "[11,13]"]
     assert kin["Test macro-F1"].between(0, 1).all() and (kin["Train windows"] > 0).all()
     assert list(kin["Paper F1"]) == [paper.TABLE2[k] for k in ("logreg_frame", "logreg_window", "lstm", "conv1d", "transformer")]
-    assert (t["Group"] == "Vision (Group C)").sum() == 4 and (t["Group"] == "Sim-to-real (Group E)").sum() == 1
+    assert (t["Group"] == "Sim-to-real (Group E)").sum() == 1
+    vision = t[t["Group"] == "Vision (Group C)"]
+    md = (out / "table2_models.md").read_text()
+    assert "HOG + Linear (offline appearance)" in md                       # the offline row always runs
+    for name in ("SigLIP + Linear", "SigLIP + MLP", "Fusion (SigLIP+kin)", "SmolVLM zero-shot"):
+        row = vision[vision["Model"] == name]
+        assert len(row) == 1, name
+        status = str(row["Status"].iloc[0])
+        assert status == "run" or status.startswith("not run (weights not present"), (name, status)

@@ -179,19 +179,16 @@ def test_more_knots_than_pairs_is_refused(quick):
         E.plan(with_sim(quick, knots_per_episode=9), np.random.default_rng(0))
 
 
-def test_notebook_03_runs_in_the_quick_profile(tmp_out):
-    import papermill as pm
+def test_notebook_03_runs_in_the_quick_profile(quick_paper):
     from PIL import Image
-    nb = P.REPO_ROOT / "notebooks" / "03_sim.ipynb"
-    pm.execute_notebook(str(nb), str(tmp_out.parent / "03_sim.ipynb"), parameters={"profile": "quick"},
-                        kernel_name="python3", progress_bar=False, cwd=str(P.REPO_ROOT / "notebooks"))
+    out = quick_paper
     for f in ("fig5_sim.png", "fig5_sim.pdf", "sim_trace.png", "sim_class_counts.csv", "sim_class_counts.md"):
-        assert (tmp_out / f).stat().st_size > 200, f
-    counts = pd.read_csv(tmp_out / "sim_class_counts.csv")
+        assert (out / f).stat().st_size > 200, f
+    counts = pd.read_csv(out / "sim_class_counts.csv")
     assert counts["frames"].iloc[:N_CLASSES].gt(0).all()
-    im = np.asarray(Image.open(tmp_out / "fig5_sim.png").convert("RGB"))
+    im = np.asarray(Image.open(out / "fig5_sim.png").convert("RGB"))
     assert im.shape[1] > 800 and len(np.unique(im.reshape(-1, 3), axis=0)) > 1000   # rendered images, not blanks
-    executed = json.loads((tmp_out.parent / "03_sim.ipynb").read_text())
+    executed = json.loads((out / "executed" / "03_sim.ipynb").read_text())
     assert not any(o.get("output_type") == "error" for c in executed["cells"] for o in c.get("outputs", []))
 
 
