@@ -133,7 +133,7 @@ def figure5(ctx: Context, ep: Episode, width: int = 640, height: int = 480):
     ax.imshow(over)
     ax.add_patch(Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec="#00c8ff", lw=1.2, ls="--"))
     ax.plot([u], [v], marker="+", ms=14, mew=1.8, color="#00ff66")
-    ax.set_title("Overhead camera (features' view): warp box, projected hook tip +", fontsize=10)
+    ax.set_title("Overhead camera (features' view): warp box (dashed), projected hook tip (green +)", fontsize=10)
     for k, (img, lab, f) in enumerate(close):
         ax = fig.add_subplot(gs[1, 2 * k:2 * k + 2])
         ax.imshow(img)
