@@ -16,6 +16,7 @@ from rugbot.runs import RunResult
 from rugbot.taxonomy import ABBREVS, NAMES
 
 REGIME_LABELS = {"real_only": "Real only", "synthetic_only": "Synthetic only", "mixed": "Mixed"}
+TABLE3_REGIMES = {"mixed": "Mixed", "real_only": "Real-only"}   # Table 3's two regimes and their column prefixes
 
 
 def _ci(r: RunResult, n_boot: int) -> tuple[float, float]:
@@ -28,7 +29,7 @@ def table3_ablation(results: dict[tuple, RunResult], n_boot: int = 1000) -> pd.D
     ablations = list(dict.fromkeys(a for _, a in results))
     for a in ablations:
         row = {"Ablation": ABLATION_LABELS[a], "ablation": a}
-        for reg, tag in (("mixed", "Mixed"), ("real_only", "Real-only")):
+        for reg, tag in TABLE3_REGIMES.items():
             r, base = results.get((reg, a)), results.get((reg, "full"))
             if r is None:
                 continue
@@ -140,7 +141,7 @@ def plot_ablation_deltas(t3: pd.DataFrame):
     t = t3[t3["ablation"] != "full"]
     fig, axes = plt.subplots(1, 2, figsize=(12, 4), sharey=True)
     y = np.arange(len(t))
-    for ax, tag in zip(axes, ("Mixed", "Real-only")):
+    for ax, tag in zip(axes, TABLE3_REGIMES.values()):
         if f"{tag} Δ" not in t:
             ax.set_visible(False)
             continue
@@ -162,7 +163,7 @@ def describe_ablation(t3: pd.DataFrame) -> str:
     """Plain sentences on which groups matter most in each regime, ours vs the paper's."""
     out = []
     singles = t3[~t3["ablation"].isin(["full", "no_hook_kin"])]
-    for tag in ("Mixed", "Real-only"):
+    for tag in TABLE3_REGIMES.values():
         if f"{tag} Δ" not in t3:
             continue
         ours = singles.sort_values(f"{tag} Δ")
