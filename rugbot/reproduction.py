@@ -234,6 +234,11 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
             "paper's real-video numbers is therefore a statement about this surrogate, not about the paper's recordings."
             if "surrogate" in source else "Recorded clips supplied by the user replace the surrogate demonstrator."),
         "",
+        f"Training: `train.precision: {params.train.precision}`, `train.center_token_only: {str(params.train.center_token_only).lower()}`"
+        + (" (the paper's fp32 path)." if params.train.precision == "fp32" and not params.train.center_token_only else
+           " -- measured speed options, not the paper's; their F1 parity with fp32 is shown by `benchmarks/train_throughput.py`, "
+           "and `precision: fp32` with `center_token_only: false` is the paper's path."),
+        "",
         "A single number *holds* when the paper's value lies inside our 95% bootstrap interval over test clips; "
         "a statement holds when the criterion in its row is true on our numbers.",
         "",

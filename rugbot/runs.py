@@ -275,6 +275,15 @@ def _work(spec: RunSpec) -> RunResult:
     return run(spec, _WORKER_TABLE, progress=False, threads=1)
 
 
+# relative training cost per window (one core, measured with notebook 04 at paper scale)
+_MODEL_COST = {"logreg_frame": 0.05, "logreg_window": 1.0, "lstm": 5.5, "conv1d": 0.6, "transformer": 5.0}
+
+
+def _cost(spec: RunSpec, frame_table: pd.DataFrame) -> float:
+    """A rough cost estimate (training windows x model factor), only for ordering the work."""
+    return float(regime_rows(frame_table, spec.regime)["train"].sum()) * _MODEL_COST.get(spec.model, 5.0)
+
+
 def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, progress: bool = True,
              threads: int | None = None) -> list[RunResult]:
     """Results of all ``specs`` in order. Cached ones are read; the rest are trained, in
@@ -296,7 +305,9 @@ def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, 
         else:
             with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
                                      initializer=_init_worker, initargs=(frame_table,)) as ex:
-                futs = {k: ex.submit(_work, s) for k, s in todo.items()}
+                # longest first, so a long run does not start last while the other cores idle
+                order = sorted(todo, key=lambda k: -_cost(todo[k], frame_table))
+                futs = {k: ex.submit(_work, todo[k]) for k in order}
                 for k in tqdm(list(futs), desc=f"runs ({workers} workers)", disable=not progress):
                     by_key[k] = futs[k].result()
     return [by_key[s.key] for s in specs]
