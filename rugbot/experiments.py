@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 
 from rugbot import metrics, paper
-from rugbot.features import ABLATION_LABELS
+from rugbot.features import ABLATION_LABELS, FEATURE_NAMES, REAL_ZERO_MASK, ablation_mask
 from rugbot.models import LABELS as MODEL_LABELS
 from rugbot.runs import RunResult
 from rugbot.taxonomy import ABBREVS, NAMES
@@ -124,7 +124,7 @@ def fig6_confusion(r: RunResult, title: str = "Transformer, mixed training, real
     bx.invert_yaxis()
     bx.set_xlim(0, 1)
     bx.set_xlabel("score")
-    bx.legend(loc="lower left", fontsize=8)
+    bx.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=3, fontsize=8, frameon=False)  # below: bars reach 1.0
     top = off.head(2)
     bx.set_title("Per-class F1 and recall\nlargest confusions: " +
                  ", ".join(f"{t}→{p} {v:.1%}" for t, p, v in top[["true", "predicted", "fraction of true row"]].itertuples(index=False)),
@@ -176,6 +176,13 @@ def describe_ablation(t3: pd.DataFrame) -> str:
     out.append("In the real-only regime the orientation and arm-joint columns are zero in every training and test row, "
                "so zeroing them changes no input: with the same seed those runs are the baseline run, and their Δ is exactly 0. "
                "The paper's −0.002 and −0.017 for them are therefore run-to-run noise.")
+    kept = ablation_mask("no_hook_kin").astype(bool)
+    live = [n for n, k, z in zip(FEATURE_NAMES, kept, np.asarray(REAL_ZERO_MASK, bool)) if k and not z]
+    if not live:
+        out.append("Without hook kinematics the columns left (" + ", ".join(n for n, k in zip(FEATURE_NAMES, kept) if k)
+                   + ") are exactly those written as zeros in real rows (Table 1), so every real test window is all zeros and "
+                   "any model, mixed or real-only, predicts one constant class: macro-F1 is that class's F1 divided by 7 (at most 0.05 here). "
+                   "The paper's mixed 0.829 for this row cannot come from the feature contract as its Table 1 states it.")
     return "\n\n".join(out)
 
 

@@ -236,7 +236,8 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
         "",
         f"Training: `train.precision: {params.train.precision}`, `train.center_token_only: {str(params.train.center_token_only).lower()}`"
         + (" (the paper's fp32 path)." if params.train.precision == "fp32" and not params.train.center_token_only else
-           " -- measured speed options, not the paper's; their F1 parity with fp32 is shown by `benchmarks/train_throughput.py`, "
+           " -- measured speed options, not the paper's; their speed and F1 parity with fp32 are measured by `benchmarks/train_throughput.py` (small data) and "
+           "`benchmarks/precision_parity.py` (this profile, every seed), "
            "and `precision: fp32` with `center_token_only: false` is the paper's path."),
         "",
         "A single number *holds* when the paper's value lies inside our 95% bootstrap interval over test clips; "
