@@ -78,8 +78,8 @@ train:                      # §2.4
   lr: 0.001
   epochs: 12
   seeds: [0, 1, 2]
-  precision: bf16           # measured speed option (not the paper's): bf16 autocast, F1 parity in
-  center_token_only: true   # benchmarks/train_throughput.py; the paper's path is fp32 / false
+  precision: bf16           # measured speed options (not the paper's): F1 parity and speed-up in
+  center_token_only: true   # benchmarks/precision_parity.py; the paper's path is fp32 / false
   max_train_windows: null
   threads: null              # null = all cores for one run
   eval_batch_size: 8192

@@ -181,7 +181,7 @@ def describe_ablation(t3: pd.DataFrame) -> str:
     if not live:
         out.append("Without hook kinematics the columns left (" + ", ".join(n for n, k in zip(FEATURE_NAMES, kept) if k)
                    + ") are exactly those written as zeros in real rows (Table 1), so every real test window is all zeros and "
-                   "any model, mixed or real-only, predicts one constant class: macro-F1 is that class's F1 divided by 7 (at most 0.05 here). "
+                   "any model, mixed or real-only, predicts one constant class: macro-F1 is that class's F1 divided by 7. "
                    "The paper's mixed 0.829 for this row cannot come from the feature contract as its Table 1 states it.")
     return "\n\n".join(out)
 

@@ -275,13 +275,9 @@ def _work(spec: RunSpec) -> RunResult:
     return run(spec, _WORKER_TABLE, progress=False, threads=1)
 
 
-# relative training cost per window (one core, measured with notebook 04 at paper scale)
-_MODEL_COST = {"logreg_frame": 0.05, "logreg_window": 1.0, "lstm": 5.5, "conv1d": 0.6, "transformer": 5.0}
-
-
-def _cost(spec: RunSpec, frame_table: pd.DataFrame) -> float:
-    """A rough cost estimate (training windows x model factor), only for ordering the work."""
-    return float(regime_rows(frame_table, spec.regime)["train"].sum()) * _MODEL_COST.get(spec.model, 5.0)
+# relative training cost per window: fp32 seconds of each mixed run of notebook 04 at paper
+# scale (one core) over the windowed LogReg's 364 s -- only for ordering the work
+_MODEL_COST = {"logreg_frame": 0.2, "logreg_window": 1.0, "lstm": 5.5, "conv1d": 0.55, "transformer": 5.0}
 
 
 def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, progress: bool = True,
@@ -306,7 +302,8 @@ def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, 
             with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
                                      initializer=_init_worker, initargs=(frame_table,)) as ex:
                 # longest first, so a long run does not start last while the other cores idle
-                order = sorted(todo, key=lambda k: -_cost(todo[k], frame_table))
+                n_train = {r: int(regime_rows(frame_table, r)["train"].sum()) for r in {s.regime for s in todo.values()}}
+                order = sorted(todo, key=lambda k: -n_train[todo[k].regime] * _MODEL_COST.get(todo[k].model, 5.0))
                 futs = {k: ex.submit(_work, todo[k]) for k in order}
                 for k in tqdm(list(futs), desc=f"runs ({workers} workers)", disable=not progress):
                     by_key[k] = futs[k].result()
