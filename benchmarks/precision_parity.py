@@ -50,7 +50,6 @@ def main() -> None:
 
     specs = {(name, s): runs.make_spec(q, ft, "transformer", "mixed", seed=s)
              for name, q in configs.items() for s in p.train.seeds}
-    cached = {k: runs.load(s) is not None for k, s in specs.items()}
     results = dict(zip(specs, runs.run_many(list(specs.values()), ft, workers=workers, progress=True)))
 
     f1, secs = {}, {}
@@ -61,7 +60,7 @@ def main() -> None:
             r = results[(name, s)]
             lo, hi = r.ci(p.train.bootstrap)
             print(f"{tags[name]:12s} seed {s}: test macro-F1 {r.macro_f1:.3f} [{lo:.3f}-{hi:.3f}]  "
-                  f"train {r.wall_s:7.0f} s  {'(from the run store)' if cached[(name, s)] else '(trained now)'}")
+                  f"train {r.wall_s:7.0f} s  {'(from the run store)' if r.cached else '(trained now)'}")
     spread = max(np.ptp(f1["profile"]), np.ptp(f1["faithful"]), 0.01)
     diff = f1["profile"].mean() - f1["faithful"].mean()
     parity = abs(diff) <= spread

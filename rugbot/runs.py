@@ -303,7 +303,7 @@ def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, 
                                      initializer=_init_worker, initargs=(frame_table,)) as ex:
                 # longest first, so a long run does not start last while the other cores idle
                 n_train = {r: int(regime_rows(frame_table, r)["train"].sum()) for r in {s.regime for s in todo.values()}}
-                order = sorted(todo, key=lambda k: -n_train[todo[k].regime] * _MODEL_COST.get(todo[k].model, 5.0))
+                order = sorted(todo, key=lambda k: -n_train[todo[k].regime] * _MODEL_COST[todo[k].model])
                 futs = {k: ex.submit(_work, todo[k]) for k in order}
                 for k in tqdm(list(futs), desc=f"runs ({workers} workers)", disable=not progress):
                     by_key[k] = futs[k].result()

@@ -1,25 +1,9 @@
-import contextlib
 import os
 
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
-
-@contextlib.contextmanager
-def env(**values):
-    """Set environment variables for a block (papermill kernels inherit them), then restore."""
-    old = {k: os.environ.get(k) for k in values}
-    os.environ.update({k: str(v) for k, v in values.items()})
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 @pytest.fixture
@@ -47,7 +31,9 @@ def quick_paper(quick_cache, tmp_path_factory):
 
     out = tmp_path_factory.mktemp("quick-out")
     (out / "executed").mkdir()
-    with env(RUGBOT_CACHE=quick_cache, RUGBOT_OUT=out):
+    with pytest.MonkeyPatch.context() as mp:            # papermill kernels inherit the environment
+        mp.setenv("RUGBOT_CACHE", str(quick_cache))
+        mp.setenv("RUGBOT_OUT", str(out))
         pm.execute_notebook(str(NOTEBOOKS_DIR / "00_paper.ipynb"), str(out / "executed" / "00_paper.ipynb"),
                             parameters={"profile": "quick"}, kernel_name="python3", cwd=str(NOTEBOOKS_DIR),
                             progress_bar=False)

@@ -137,17 +137,10 @@ def test_annotator_jitter_moves_boundaries_by_a_few_frames_and_keeps_rows_tiling
 # ---------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def quick_clips(quick_cache):
-    cache = quick_cache                       # the session's quick cache: clips are rendered once per test run
-    old = os.environ.get("RUGBOT_CACHE")
-    os.environ["RUGBOT_CACHE"] = str(cache)
-    try:
+    with pytest.MonkeyPatch.context() as mp:   # the session's quick cache: clips are rendered once per test run
+        mp.setenv("RUGBOT_CACHE", str(quick_cache))
         cl = recordings.clips(P, progress=False)
-    finally:
-        if old is None:
-            os.environ.pop("RUGBOT_CACHE")
-        else:
-            os.environ["RUGBOT_CACHE"] = old
-    return cache, cl
+    return quick_cache, cl
 
 
 @pytest.fixture
