@@ -15,19 +15,19 @@ warp:                       # the miniature warp (not given in the paper; a tabl
 
 sim:                        # §3.3
   episodes: 6
-  knots_per_episode: 2          # quick: 2 knots, ~400 frames an episode (every class present)
+  knots_per_episode: 2          # quick: 2 knots, as the quick clips (rugbot/knot.py); ~640 frames an episode
   fps: 20
   timestep: 0.002
   joint_noise_rad: 0.04
   feature_noise: 0.003
-  durations_s:              # mean seconds per primitive, from the task (see rugbot/params.py SimDurations)
-    grasp: 1.6
-    loop_r: 2.0
-    loop_l: 2.0
-    pull: 1.4
-    beat: 1.4
-    advance: 1.0
-    reset: 2.0
+  durations_s:              # the robot's pace along the knot's paths (reasons: rugbot/params.py SimDurations)
+    grasp: 2.6
+    loop_r: 3.25
+    loop_l: 3.25
+    pull: 2.3
+    beat: 2.3
+    advance: 1.6
+    reset: 3.2
   duration_jitter: 0.15     # each instance lasts mean x U(0.85, 1.15)
   max_attempts: 8           # fresh seeds per episode before the dataset gives up
   gripper_closed_below: 0.3 # validation: PULL keeps gripper_open below this

@@ -6,6 +6,8 @@ clips (:meth:`rugbot.runs.RunResult.ci`).
 """
 from __future__ import annotations
 
+import textwrap
+
 import numpy as np
 import pandas as pd
 
@@ -44,13 +46,23 @@ def table3_ablation(results: dict[tuple, RunResult], n_boot: int = 1000) -> pd.D
 
 
 def table4_regimes(results: dict[tuple, RunResult], n_boot: int = 1000) -> pd.DataFrame:
-    """Table 4: the Transformer by training regime, tested on the real test split."""
+    """Table 4: the Transformer by training regime, tested on the real test split.
+
+    Keys ``(regime,)`` are the paper's rows; ``(regime, "shared_only")`` rows train on the
+    domain-shared columns only (§5.5's future work) and are marked as not in the paper, with the
+    paper's all-feature number for the same regime beside them.
+    """
     rows = []
-    for (reg,), r in results.items():
+    for key, r in results.items():
+        reg, abl = key[0], (key[1] if len(key) > 1 else "full")
         lo, hi = _ci(r, n_boot)
-        rows.append({"Regime": REGIME_LABELS[reg], "regime": reg, "Train windows": r.train_windows,
+        shared = abl == "shared_only"
+        rows.append({"Regime": REGIME_LABELS[reg] + (", shared features only (not in paper)" if shared else ""),
+                     "regime": reg if not shared else f"{reg}/shared_only", "Train windows": r.train_windows,
                      "Test F1": r.macro_f1, "95% CI low": lo, "95% CI high": hi, "Val F1": r.val_macro_f1,
-                     "Train windows (paper)": paper.TABLE4_TRAIN_WINDOWS[reg], "Test F1 (paper)": paper.TABLE4[reg]})
+                     "Train windows (paper)": np.nan if shared else paper.TABLE4_TRAIN_WINDOWS[reg],
+                     "Test F1 (paper)": np.nan if shared else paper.TABLE4[reg],
+                     "Paper, all 13 features": paper.TABLE4[reg]})
     return pd.DataFrame(rows)
 
 
@@ -197,7 +209,7 @@ def plot_regimes(t4: pd.DataFrame, ro: pd.DataFrame):
         err = np.vstack([t[f1] - t["95% CI low"], t["95% CI high"] - t[f1]])
         a.bar(x, t[f1], yerr=np.nan_to_num(err), capsize=4, color="#4C72B0", label="ours (95% CI over test clips)")
         a.scatter(x, t[paper_col], marker="_", s=600, color="black", label="paper", zorder=3)
-        a.set_xticks(x, t[label], rotation=15)
+        a.set_xticks(x, [textwrap.fill(str(s), 20) for s in t[label]], fontsize=8)
         a.set_ylim(0, 1.15)
         a.set_ylabel("real-test macro-F1")
         a.legend(fontsize=8, loc="upper right", framealpha=0.9)
@@ -209,12 +221,18 @@ def plot_regimes(t4: pd.DataFrame, ro: pd.DataFrame):
 
 def describe_regimes(t4: pd.DataFrame, ro: pd.DataFrame) -> str:
     f = t4.set_index("regime")["Test F1"]
-    order = " > ".join(REGIME_LABELS[r] for r in f.sort_values(ascending=False).index)
+    paper_rows = [r for r in f.index if r in REGIME_LABELS]
+    order = " > ".join(REGIME_LABELS[r] for r in f[paper_rows].sort_values(ascending=False).index)
     text = [f"Order here: {order} (paper: Mixed > Real only > Synthetic only)."]
     if {"mixed", "real_only"} <= set(f.index):
         text.append(f"Adding synthetic windows changes the real-only Transformer by {f['mixed'] - f['real_only']:+.3f} (paper +0.236).")
     if "synthetic_only" in f.index:
         text.append(f"Synthetic-only on real test: {f['synthetic_only']:.3f} (paper 0.112).")
+    for reg in ("synthetic_only", "mixed"):
+        k = f"{reg}/shared_only"
+        if k in f.index and reg in f.index:
+            text.append(f"{REGIME_LABELS[reg]} on the domain-shared columns only (not in the paper): {f[k]:.3f}, "
+                        f"{f[k] - f[reg]:+.3f} against all 13 features.")
     return " ".join(text)
 
 

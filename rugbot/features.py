@@ -58,7 +58,8 @@ TABLE1_LABELS = {
     "arm_joints": "Arm joints (j0-j4)",
 }
 
-# Table 3 ablations: each zeroes these groups, in training and at test time.
+# Table 3 ablations: each zeroes these groups, in training and at test time. A column that is
+# zero in every row gives a model nothing, so zeroing is training without it.
 ABLATIONS: dict[str, tuple[str, ...]] = {
     "full": (),
     "no_hook_pos": ("hook_pos",),
@@ -67,6 +68,8 @@ ABLATIONS: dict[str, tuple[str, ...]] = {
     "no_hook_vel": ("hook_vel",),
     "no_hook_kin": ("hook_pos", "hook_vel", "hook_orient", "hook_engaged"),
     "no_arm_joints": ("arm_joints",),
+    # Not in the paper (§5.5 future work): only the domain-shared columns real clips carry.
+    "shared_only": ("hook_orient", "gripper", "arm_joints"),
 }
 ABLATION_LABELS = {
     "full": "Full baseline",
@@ -76,6 +79,7 @@ ABLATION_LABELS = {
     "no_hook_vel": "No hook vel.",
     "no_hook_kin": "No hook kin. (all)",
     "no_arm_joints": "No arm joints",
+    "shared_only": "Domain-shared only (x, y, vx, vy, engaged)",
 }
 
 

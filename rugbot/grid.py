@@ -37,7 +37,10 @@ def section_specs(params: Params, frame_table: pd.DataFrame, section: str) -> di
     if section == "table3":
         return {(r, a): spec("transformer", r, a) for r in ("mixed", "real_only") for a in e.ablations}
     if section == "table4":
-        return {(r,): spec("transformer", r) for r in e.regimes}
+        out = {(r,): spec("transformer", r) for r in e.regimes}
+        # domain-shared features (paper §5.5 future work; not in the paper's table)
+        out.update({(r, "shared_only"): spec("transformer", r, "shared_only") for r in e.regimes if r != "real_only"})
+        return out
     if section == "real_only_models":
         return {(m,): spec(m, "real_only") for m in e.models}
     if section == "seeds":

@@ -61,33 +61,38 @@ class WarpParams(_Section):
 
 
 class SimDurations(_Section):
-    """Mean duration of each motion primitive (s), set from the physical task, not from results.
+    """Mean duration of each motion primitive (s): the robot's pace along the knot's paths.
 
-    Loops are the slowest: the hook tip travels ~6 cm around a thread and under it, slowly
-    enough (~3 cm/s) to carry the yarn. GRASP approaches the feeder, descends and closes the
-    gripper (the STS3215 jaw needs ~0.3 s). PULL draws the tails 4 cm; BEAT is two comb strokes;
-    ADVANCE a 28 mm hop to the next pair; RESET a ~25 cm return to the rest pose.
+    The paths are the task's (:mod:`rugbot.knot`); the pace is the robot's. One episode is one
+    run of three knots -- the run the person's clips hold, so both domains knot the same pairs
+    (:func:`rugbot.knot.start_pair`) -- in the paper's ~950 frames an episode (283,968 frames /
+    299 episodes): 3 x 13.7 s + 2 ADVANCE + RESET = 47.5 s. Within a knot cycle the time goes
+    where the robot must be careful: the loops carry the yarn around and under a thread (~5 cm of
+    path at ~1.5 cm/s, so the servos stay within the knot's 3 mm tolerances), GRASP descends
+    onto the yarn and waits ~0.3 s for the STS3215 jaw to close, PULL draws the tails 4 cm at
+    ~2 cm/s so the knot tightens without the yarn slipping from the jaw; BEAT's strokes, the
+    28 mm ADVANCE hop and RESET's ~22 cm return carry no yarn and go faster (~6 cm/s).
     """
 
-    grasp: float = Field(1.6, gt=0.1, le=30, description="GRASP: take the yarn at the feeder (s)")
-    loop_r: float = Field(2.0, gt=0.1, le=30, description="LOOP_R: loop around the right thread (s)")
-    loop_l: float = Field(2.0, gt=0.1, le=30, description="LOOP_L: loop around the left thread (s)")
-    pull: float = Field(1.4, gt=0.1, le=30, description="PULL: both tails toward the weaver (s)")
-    beat: float = Field(1.4, gt=0.1, le=30, description="BEAT: two strokes against the previous row (s)")
-    advance: float = Field(1.0, gt=0.1, le=30, description="ADVANCE: hop to the next pair (s)")
-    reset: float = Field(2.0, gt=0.1, le=30, description="RESET: back to the rest pose (s)")
+    grasp: float = Field(2.6, gt=0.1, le=30, description="GRASP: take the yarn at the feeder (s)")
+    loop_r: float = Field(3.25, gt=0.1, le=30, description="LOOP_R: loop around the right thread (s)")
+    loop_l: float = Field(3.25, gt=0.1, le=30, description="LOOP_L: loop around the left thread (s)")
+    pull: float = Field(2.3, gt=0.1, le=30, description="PULL: both tails toward the weaver (s)")
+    beat: float = Field(2.3, gt=0.1, le=30, description="BEAT: two strokes against the previous row (s)")
+    advance: float = Field(1.6, gt=0.1, le=30, description="ADVANCE: hop to the next pair (s)")
+    reset: float = Field(3.2, gt=0.1, le=30, description="RESET: back to the rest pose (s)")
 
 
 class SimParams(_Section):
     """Scripted SO-101 episodes (paper §3.3), read by :mod:`rugbot.sim`.
 
-    Frame budget: an episode of 5 knots lasts 5 x 8.4 s + 4 ADVANCE + 1 RESET = 48 s, i.e.
-    ~960 frames at 20 fps, so 299 episodes give ~287K frames (paper: 283,968 synthetic windows).
+    Frame budget: an episode of 3 knots lasts 3 x 13.7 s + 2 ADVANCE + 1 RESET = 47.5 s, i.e.
+    ~950 frames at 20 fps, so 299 episodes give ~284K frames (paper: 283,968 synthetic windows).
     """
 
     episodes: int = Field(299, ge=1, le=100_000, description="accepted episodes in the dataset")
-    knots_per_episode: int = Field(5, ge=1, le=64, description="full knot cycles tied per episode, on consecutive "
-                                   "pairs from a random start (a run of one yarn colour); <= warp.n_pairs")
+    knots_per_episode: int = Field(3, ge=1, le=64, description="full knot cycles tied per episode, on consecutive "
+                                   "pairs (rugbot.knot.start_pair); the same run as the person's clips hold; <= warp.n_pairs")
     fps: int = Field(20, ge=1, le=240, description="recording rate")
     timestep: float = Field(0.002, gt=0, le=0.02, description="physics step (s); 1 / (fps * timestep) must be a whole number")
     joint_noise_rad: float = Field(0.04, ge=0, le=1.0, description="sigma of the joint offset drawn per primitive "

@@ -81,8 +81,9 @@ def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
     assert not_run == 4 and "| 87.2% (43.6% ArUco" in report and "median clip" in report
 
 
-@pytest.mark.parametrize("name,rows", [("table3_ablation", 7), ("table4_regimes", 3), ("table4_real_only_models", 5), ("seeds", 4),
-                                       ("fig6_per_class", 7)])
+@pytest.mark.parametrize("name,rows", [("table3_ablation", 7), ("table4_regimes", 5), ("table4_real_only_models", 5), ("seeds", 4),
+                                       ("fig6_per_class", 7), ("domain_gap", 35), ("domain_classifier", 5),
+                                       ("domain_durations", 7)])
 def test_experiment_tables_are_written(quick_paper, name, rows):
     import pandas as pd
     t = pd.read_csv(quick_paper / f"{name}.csv")

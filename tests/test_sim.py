@@ -154,8 +154,8 @@ def test_unreachable_ik_target_rejects_the_episode_with_its_reason(quick):
     with pytest.raises(E.EpisodeRejected, match=r"IK target .* unreachable: tip .* misses by") as e:
         E.run(c, 0, 0)
     assert e.value.category == "ik_unreachable"
-    with pytest.raises(T.SimDatasetError, match=r"sim_0000 in 2 attempts .* unreachable"):
-        T.generate(far, progress=False)
+    with pytest.raises(T.SimDatasetError, match=r"choreography cannot be executed by the SO-101: IK target .* unreachable"):
+        T.generate(far, progress=False)                      # refused before any episode is simulated
 
 
 @pytest.mark.parametrize("key, value, message", [

@@ -93,7 +93,8 @@ def _jobs(p: Params) -> list[dict]:
         pj = p.model_dump(mode="json")
         return [{"clip": nm, "source": "surrogate", "split": split[nm], "video": str(d / f"{nm}.mp4"),
                  "labels": str(d / f"{nm}.labels.csv"), "truth": str(d / f"{nm}.truth.csv"), "calibration": str(calib),
-                 "render": {"params": pj, "name": nm, "dir": str(d), "seed": int(stable_hash([p.seed, i]), 16) % (2 ** 31)}}
+                 "render": {"params": pj, "name": nm, "dir": str(d), "index": i,
+                            "seed": int(stable_hash([p.seed, i]), 16) % (2 ** 31)}}
                 for i, nm in enumerate(names)]
     folder = Path(rp.clips_dir)
     if not folder.is_absolute():

@@ -3,7 +3,8 @@
 An episode is fully determined by ``(params.seed, index, attempt)``:
 
 1. **Plan.** The FSM sequence of :func:`rugbot.taxonomy.row_sequence` for
-   ``sim.knots_per_episode`` knots on consecutive pairs, starting at a random pair. Each
+   ``sim.knots_per_episode`` knots on consecutive pairs, from a start pair drawn as the
+   choreography says (:func:`rugbot.knot.start_pair`); the episode starts and ends at the rest. Each
    primitive instance gets a duration (``sim.durations_s`` times a uniform factor
    1 +/- ``sim.duration_jitter``) rounded to whole frames, and a joint offset drawn from
    N(0, ``sim.joint_noise_rad``^2) on each of the five arm joints, added to every IK waypoint of
@@ -30,6 +31,7 @@ import pandas as pd
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from rugbot.features import FEATURE_NAMES, group_columns
+from rugbot.knot import KNOT, Knot, start_pair
 from rugbot.params import Params
 from rugbot.sim import scene as scene_mod
 from rugbot.sim.ik import IKError
@@ -52,6 +54,7 @@ class Context:
     """Everything an episode needs that does not change between episodes (one per process)."""
 
     params: Params
+    knot: Knot = KNOT       # the choreography the robot executes (rugbot.knot)
 
     def __post_init__(self):
         s = self.params.sim
@@ -63,7 +66,7 @@ class Context:
     @property
     def lib(self) -> Library:       # built lazily: a rest pose the arm cannot reach is an episode error
         if self._lib is None:
-            self._lib = Library(self.scene)
+            self._lib = Library(self.scene, self.knot)
         return self._lib
 
 
@@ -101,13 +104,13 @@ def rng_for(seed: int, index: int, attempt: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed), int(index), int(attempt)]))
 
 
-def plan(params: Params, rng: np.random.Generator) -> tuple[int, list[Segment]]:
-    """The FSM timeline of one episode: start pair and the primitive instances."""
+def plan(params: Params, rng: np.random.Generator, index: int = 0) -> tuple[int, list[Segment]]:
+    """The FSM timeline of episode ``index``: start pair and the primitive instances."""
     s, n_pairs = params.sim, params.warp.n_pairs
     k = s.knots_per_episode
     if k > n_pairs:
         raise ValueError(f"sim.knots_per_episode ({k}) exceeds warp.n_pairs ({n_pairs}): one row has only {n_pairs} knots")
-    start = int(rng.integers(0, n_pairs - k + 1))
+    start = start_pair(index, n_pairs, k)
     segs, pair = [], start
     for label in row_sequence(k):
         base = getattr(s.durations_s, DURATION_KEYS[label])
@@ -142,7 +145,7 @@ def simulate(ctx: Context, index: int, attempt: int = 0) -> Episode:
     """Plan, simulate and record one episode (no validation; see :func:`validate`)."""
     p, sc = ctx.params, ctx.scene
     rng = rng_for(p.seed, index, attempt)
-    start, segs = plan(p, rng)
+    start, segs = plan(p, rng, index)
     q0 = ctx.lib.rest + rng.normal(0.0, p.sim.joint_noise_rad, 5)
     ctrl = controls(ctx, segs, q0, GRIP_CLOSED)
     ctrl = np.clip(ctrl, sc.model.actuator_ctrlrange[:, 0], sc.model.actuator_ctrlrange[:, 1])

@@ -35,6 +35,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from rugbot.camera import Pinhole
 from rugbot.params import Params
 from rugbot.warp import Warp
 
@@ -63,36 +64,13 @@ def so101_xml() -> Path:
 
 
 @dataclass(frozen=True)
-class Camera:
-    """A pinhole camera (MuJoCo convention: looks along its -z axis, image up = its +y)."""
-
-    pos: np.ndarray      # (3,)
-    xmat: np.ndarray     # (3, 3), columns are the camera axes in the world
-    fovy_deg: float
-    width: int
-    height: int
-
-    @property
-    def f_px(self) -> float:
-        return 0.5 * self.height / np.tan(np.radians(self.fovy_deg) / 2)
-
-    def project(self, p_world: np.ndarray) -> np.ndarray:
-        """World points (..., 3) -> pixel (u, v) (..., 2): u right, v down, origin top-left."""
-        pc = (np.asarray(p_world, dtype=np.float64) - self.pos) @ self.xmat   # camera coordinates
-        depth = -pc[..., 2]
-        u = self.width / 2 + self.f_px * pc[..., 0] / depth
-        v = self.height / 2 - self.f_px * pc[..., 1] / depth
-        return np.stack([u, v], axis=-1)
-
-
-@dataclass(frozen=True)
 class Scene:
     """A compiled work cell and the names and numbers the episode code needs."""
 
     model: mujoco.MjModel
     warp: Warp
     warp_z: float
-    camera: Camera              # the overhead camera (the "real" camera of the features)
+    camera: Pinhole             # the overhead camera (the "real" camera of the features)
     box_px: tuple[float, float, float, float]   # warp-frame box in the overhead image: u0, v0, u1, v1
     joint_range: np.ndarray     # (6, 2) arm joints + gripper
     qadr: np.ndarray            # qpos addresses of ALL_JOINTS
@@ -219,7 +197,7 @@ def build(params: Params) -> Scene:
     cam_id = model.camera("overhead").id
     d = mujoco.MjData(model)
     mujoco.mj_forward(model, d)
-    cam = Camera(pos=d.cam_xpos[cam_id].copy(), xmat=d.cam_xmat[cam_id].reshape(3, 3).copy(),
+    cam = Pinhole(pos=tuple(d.cam_xpos[cam_id].copy()), xmat=d.cam_xmat[cam_id].reshape(3, 3).copy(),
                  fovy_deg=float(model.cam_fovy[cam_id]), width=params.sim.render_width, height=params.sim.render_height)
     W, H = params.warp.frame_width_m, params.warp.frame_height_m
     corners = np.array([[sx * W / 2, sy * H / 2, WARP_Z] for sx in (-1, 1) for sy in (-1, 1)])

@@ -19,10 +19,11 @@ import pandas as pd
 
 from rugbot.cache import atomic_path, cache_dir, write_json
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
+from rugbot.knot import KNOT, ChoreographyError
 from rugbot.params import Params, stable_hash
 from rugbot.taxonomy import NAMES
 
-CODE_VERSION = "sim-1"
+CODE_VERSION = "sim-2"   # sim-2: primitives execute the choreography of rugbot.knot
 # sim keys that do not change the episodes (how many processes, the figure resolution).
 _NOT_IN_KEY = ("workers", "render_width", "render_height")
 IN_PROCESS_BELOW = 8      # episodes per worker below which no pool is started
@@ -36,7 +37,8 @@ def cache_key(params: Params) -> str:
     sim = params.sim.model_dump(mode="json")
     for k in _NOT_IN_KEY:
         sim.pop(k)
-    return stable_hash({"sim": sim, "warp": params.warp.model_dump(mode="json"), "seed": params.seed, "code": CODE_VERSION})
+    return stable_hash({"sim": sim, "warp": params.warp.model_dump(mode="json"), "seed": params.seed, "code": CODE_VERSION,
+                        "knot": KNOT.key()})
 
 
 def paths(params: Params) -> tuple[Path, Path]:
@@ -78,6 +80,20 @@ def episode_id(index: int) -> str:
 
 
 # --- driver side -----------------------------------------------------------------------------
+def check_choreography(params: Params, knot=KNOT) -> None:
+    """Before any episode: every point of the knot inside the warp box and in the arm's reach at every pair.
+
+    Raises :class:`SimDatasetError` with one line naming the sub-action and the point.
+    """
+    from rugbot.sim.episode import Context
+    from rugbot.sim.ik import IKError
+
+    try:
+        Context(params, knot=knot).lib.check_reach()
+    except (IKError, ChoreographyError) as e:
+        raise SimDatasetError(f"sim: the choreography cannot be executed by the SO-101: {e}") from None
+
+
 def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Simulate every episode (no cache): (frame table, validation report)."""
     from tqdm.auto import tqdm
@@ -87,6 +103,7 @@ def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.Da
     # (the quick profile) are faster in this process; the result is the same either way.
     workers = params.sim.workers if n >= IN_PROCESS_BELOW * params.sim.workers else 1
     pj = params.model_dump_json()
+    check_choreography(params)
     results = []
     bar = tqdm(total=n, desc="sim episodes", unit="ep", disable=not progress)
     if workers == 1:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from rugbot.knot import KNOT
 from rugbot.taxonomy import SubAction
 
 YARN_RADIUS = 0.0011       # m (a 2 mm pile yarn)
@@ -59,9 +60,9 @@ def polylines(label: SubAction, phase: float, c: float, g2: float, yk: float, zw
     label = SubAction(label)
     held = lambda *pts: np.vstack([*pts, tip, jaw])       # noqa: E731 (the free end runs over the hook to the jaw)
     if label == SubAction.GRASP:
-        if phase < 0.85:                                   # presented at the feeder, across the pair
-            z = zw + 0.0024
-            return [np.array([[c - 0.022, yk + 0.032, z], [c + 0.022, yk + 0.032, z]])]
+        if phase < 0.85:                                   # presented at the knot's feeder, across the pair
+            z, yf = zw + 0.0024, yk + KNOT.feeder_v
+            return [np.array([[c - 0.022, yf, z], [c + 0.022, yf, z]])]
         return [np.vstack([tip + [0.0, 0.012, -0.002], tip, jaw])]
     if label == SubAction.LOOP_R:
         f = np.clip((phase - 0.15) / 0.72, 0, 1)

@@ -1,0 +1,111 @@
+"""The stage: the composed surrogate scene, a renderer, and setters for what moves (hook, hands, yarn, tufts)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rugbot.params import RecordingsParams, WarpParams
+from rugbot.recordings.surrogate.rig import Rig
+from rugbot.recordings.surrogate.scene import N_YARN_SEG, Scene, build_model
+from rugbot.warp import Warp
+
+
+def _quat_z_to(d: np.ndarray) -> np.ndarray:
+    """Quaternion rotating +z onto unit vector d."""
+    z = np.array([0.0, 0.0, 1.0])
+    d = d / (np.linalg.norm(d) + 1e-12)
+    c = float(z @ d)
+    if c < -0.999999:
+        return np.array([0.0, 1.0, 0.0, 0.0])
+    v = np.cross(z, d)
+    q = np.array([1 + c, *v])
+    return q / np.linalg.norm(q)
+
+
+def _hook_rotation(az: float, el: float, roll: float) -> np.ndarray:
+    """Body frame of the hook: +x from tip to handle (azimuth az in the table plane, raised by el), rolled."""
+    ca, sa, ce, se = math.cos(az), math.sin(az), math.cos(el), math.sin(el)
+    Rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1]])
+    Ry = np.array([[ce, 0, -se], [0, 1, 0], [se, 0, ce]])  # tilts +x upward by el
+    cr, sr = math.cos(roll), math.sin(roll)
+    Rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return Rz @ Ry @ Rx
+
+
+class Stage:
+    """The composed scene, a renderer and setters for the moving parts (hook, hands, yarn, tufts)."""
+
+    AWAY = np.array([0.05, -0.06, 0.05])  # where the right hand hovers when it does not hold the hook
+
+    def __init__(self, rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_ids,
+                 rig: Rig = Rig(), scene: Scene = Scene()):
+        import mujoco
+
+        self.mj, self.rp, self.wp, self.rig, self.scene = mujoco, rp, wp, rig, scene
+        self.model = build_model(rp, wp, dictionary, marker_ids, rig, scene)
+        self.data = mujoco.MjData(self.model)
+        self.cam = scene.camera(rp)
+        self.warp = Warp(wp)
+        m = self.model
+        self.bid = {m.body(i).name: m.body_mocapid[i] for i in range(m.nbody) if m.body_mocapid[i] >= 0}
+        self.gid = {m.geom(i).name: i for i in range(m.ngeom) if m.geom(i).name}
+        self.renderer = mujoco.Renderer(m, rp.height, rp.width)
+
+    def _seg(self, nm, a, b):
+        m = self.bid[nm]
+        self.data.mocap_pos[m] = 0.5 * (a + b)
+        self.data.mocap_quat[m] = _quat_z_to(b - a)
+        self.model.geom_size[self.gid[nm], 1] = max(0.5 * np.linalg.norm(b - a), 1e-4)
+
+    def pose(self, tip, az, el, roll, held=1.0, finger_over_fins=0.0, left_hand=None, yarn_to=None, tied=()):
+        """Place everything for one frame. ``held`` 0..1 blends the right hand from hovering to gripping."""
+        rig, d = self.rig, self.data
+        tip = np.asarray(tip, dtype=np.float64)
+        # a hook lying on the table is nearly flat (4 deg: its handle is thicker than the tip)
+        R = _hook_rotation(az, held * el + (1 - held) * math.radians(4.0), roll)
+        q = np.zeros(4)
+        self.mj.mju_mat2Quat(q, R.ravel())
+        d.mocap_pos[self.bid["hook"]], d.mocap_quat[self.bid["hook"]] = tip, q
+        ax, up = R[:, 0], np.array([0.0, 0.0, 1.0])
+        side = np.cross(up, ax)
+        side /= np.linalg.norm(side) + 1e-12
+        # right hand: palm over the handle, three fingers pinching the shaft behind the fins;
+        # the index finger slides forward over the fins while ``finger_over_fins`` is up
+        off = (1 - held) * self.AWAY
+        grip = tip + ax * (rig.shaft_length + 0.035) + up * 0.022 + off
+        d.mocap_pos[self.bid["r_palm"]], d.mocap_quat[self.bid["r_palm"]] = grip, q
+        reach = rig.fin_span[1] + 0.012 - finger_over_fins * (rig.fin_span[1] - rig.fin_span[0] + 0.004)
+        base = grip - ax * 0.030 - up * 0.010
+        self._seg("r_index", base + side * 0.004, tip + ax * reach + up * (rig.shaft_radius + 0.0085) + side * 0.002 + off)
+        self._seg("r_thumb", base - side * 0.012, tip + ax * (rig.fin_span[1] + 0.020) - side * 0.009 + off)
+        self._seg("r_middle", base + side * 0.014 - up * 0.005, tip + ax * (rig.shaft_length - 0.002) + side * 0.011 - up * 0.004 + off)
+        # left hand (holds the yarn); off the table unless given
+        lh = np.array([0.3, -0.3, 0.05]) if left_hand is None else np.asarray(left_hand, dtype=np.float64)
+        d.mocap_pos[self.bid["l_palm"]] = lh
+        d.mocap_quat[self.bid["l_palm"]] = [math.cos(0.3), 0, 0, math.sin(0.3)]
+        for fi, nm in enumerate(("l_index", "l_thumb", "l_middle", "l_ring")):
+            ang = math.radians(-10 + 25 * fi)
+            dv = np.array([math.cos(ang), math.sin(ang) * 0.6 - 0.3, -0.2])
+            self._seg(nm, lh + dv * 0.02, lh + dv * 0.055)
+        # yarn: a strand from the left hand's fingers to ``yarn_to`` (hidden under the table if None)
+        a0 = lh + np.array([0.04, 0.0, -0.02])
+        end = a0 + np.array([0, 0, -1.0]) if yarn_to is None else np.asarray(yarn_to, dtype=np.float64)
+        mid = 0.5 * (a0 + end) + np.array([0, -0.01, -0.01])
+        ts = np.linspace(0, 1, N_YARN_SEG + 1)[:, None]
+        pts = (1 - ts) ** 2 * a0 + 2 * (1 - ts) * ts * mid + ts ** 2 * end
+        for i in range(N_YARN_SEG):
+            self._seg(f"yarn{i}", pts[i], pts[i + 1])
+        for i in range(self.wp.n_pairs):
+            self.model.geom_pos[self.gid[f"tuft{i}"], 2] = 0.006 if i in tied else -0.5
+        return self.cam.project(tip)
+
+    def render(self) -> np.ndarray:
+        """The current frame, BGR uint8 (OpenCV order)."""
+        self.mj.mj_forward(self.model, self.data)
+        self.renderer.update_scene(self.data, camera="overhead")
+        return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
+
+    def close(self):
+        self.renderer.close()
+
