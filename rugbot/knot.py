@@ -36,10 +36,11 @@ How long a performer takes to cover that path is the performer's speed, not the 
   track their joint splines to the knot's millimetre tolerances at that pace;
 * the person: ``Human.median_s`` (reasons in :mod:`rugbot.recordings.surrogate.motion`) -- a
   practised weaver's sub-action lasts under a second, set by one fact of §3.2 (a clip of three
-  knots is ~335 frames at 20 fps): 4-7 cm/s along the same paths.
+  knots is ~335 frames at 20 fps): 4-7 cm/s along the same paths (BEAT's strokes and RESET's
+  return ~22 cm/s).
 
-The robot is about 2.8x slower than the person on every sub-action (950 / 335 frames for the
-same run). That is a fact of execution, and it is left in the data, not hidden.
+The robot is 2.2-3.6x slower than the person, sub-action by sub-action (2.8x over a run: ~950
+against ~335 frames). That is a fact of execution, and it is left in the data, not hidden.
 
 **Rest.** The hook's rest is a place of the workstation -- a cradle beside the frame's
 near-right corner, where a right-handed weaver lays the hook down and where the arm parks it --

@@ -109,6 +109,15 @@ def test_a_point_outside_the_warp_box_is_refused_by_both_performers():
         Context(Q, knot=bad).lib
 
 
+def test_a_bad_choreography_stops_the_surrogate_before_any_clip(monkeypatch, tmp_path):
+    from rugbot import recordings
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path))
+    monkeypatch.setattr(knot, "KNOT", dataclasses.replace(KNOT, rest_v=-0.2))   # the rest 20 cm toward the weaver
+    with pytest.raises(recordings.RecordingsError, match=r"surrogate: knot: RESET point 1 'at the hook rest' lies outside"):
+        recordings.clips(P, progress=False)
+    assert not list(tmp_path.rglob("*.mp4"))
+
+
 def test_a_point_out_of_the_arms_reach_fails_before_any_episode():
     far = dataclasses.replace(KNOT, hop_w=0.45)          # ADVANCE lifted 45 cm: inside the box, beyond the SO-101
     with pytest.raises(table.SimDatasetError, match=r"ADVANCE point 0 'lifted off the row' at pair 0 unreachable"):

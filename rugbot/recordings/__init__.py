@@ -82,8 +82,13 @@ def split_of(stems: list[str], p: Params) -> dict[str, str]:
 def _jobs(p: Params) -> list[dict]:
     rp = p.recordings
     if rp.clips_dir is None:
+        from rugbot import knot
         from rugbot.recordings import surrogate
         from rugbot.tracking import write_calibration
+        try:                                  # a choreography the person cannot tie stops here, before any clip
+            knot.KNOT.check(p.warp)
+        except knot.ChoreographyError as e:
+            raise RecordingsError(f"surrogate: {e}") from None
         d = cache_dir("surrogate", surrogate.surrogate_key(p))
         calib = d / "calibration.json"
         if not calib.exists():

@@ -38,7 +38,7 @@ class Human:
     # Median duration (s) of each sub-action for a practised weaver (loops slowest: the hook goes
     # around and under a thread; ADVANCE and BEAT quickest). Their scale is set by one fact of
     # §3.2: a clip of 3 knots, with its hesitations and redone loops, lasts about 335 frames at 20 fps.
-    # The robot covers the same paths 1.4-1.9x slower (sim.durations_s): a person's hand is faster.
+    # The robot covers the same paths 2.2-3.6x slower (sim.durations_s): a person's hand is faster.
     median_s: tuple[float, ...] = (0.8, 1.05, 1.05, 0.7, 0.6, 0.6, 1.0)  # GR LR LL PL BT AD RS
     duration_sigma: float = 0.25   # lognormal spread of one sub-action (human timing CV ~25%)
     via_scatter: float = 0.5       # sd of the miss at each point, as a fraction of its tolerance (per axis)
