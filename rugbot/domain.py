@@ -239,5 +239,5 @@ def describe(gap: pd.DataFrame, durations: pd.DataFrame, clf: pd.DataFrame, boun
         text.append(f"From single frames alone: AUC {one['auc'].iloc[0]:.3f}.")
     per = clf[~clf["features"].str.startswith("all")].sort_values("auc", ascending=False)
     if len(per):
-        text.append("By channel (windows): " + "; ".join(f"{f.split(',')[0]} {a:.3f}" for f, a in zip(per["features"], per["auc"])) + ".")
+        text.append("By channel (windows): " + "; ".join(f"{f.rsplit(', ', 1)[0]} {a:.3f}" for f, a in zip(per["features"], per["auc"])) + ".")
     return " ".join(text)

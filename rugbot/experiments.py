@@ -62,8 +62,10 @@ def table4_regimes(results: dict[tuple, RunResult], n_boot: int = 1000) -> pd.Da
                      "Test F1": r.macro_f1, "95% CI low": lo, "95% CI high": hi, "Val F1": r.val_macro_f1,
                      "Train windows (paper)": np.nan if shared else paper.TABLE4_TRAIN_WINDOWS[reg],
                      "Test F1 (paper)": np.nan if shared else paper.TABLE4[reg],
-                     "Paper, all 13 features": paper.TABLE4[reg]})
-    return pd.DataFrame(rows)
+                     "Paper, same regime, all 13 features": paper.TABLE4[reg] if shared else np.nan})
+    df = pd.DataFrame(rows)
+    df["Train windows (paper)"] = df["Train windows (paper)"].astype("Int64")
+    return df
 
 
 def real_only_models(results: dict[tuple, RunResult], mixed: dict[tuple, RunResult] | None = None,
@@ -209,7 +211,10 @@ def plot_regimes(t4: pd.DataFrame, ro: pd.DataFrame):
         err = np.vstack([t[f1] - t["95% CI low"], t["95% CI high"] - t[f1]])
         a.bar(x, t[f1], yerr=np.nan_to_num(err), capsize=4, color="#4C72B0", label="ours (95% CI over test clips)")
         a.scatter(x, t[paper_col], marker="_", s=600, color="black", label="paper", zorder=3)
-        a.set_xticks(x, [textwrap.fill(str(s), 20) for s in t[label]], fontsize=8)
+        ref = "Paper, same regime, all 13 features"
+        if ref in t and t[ref].notna().any():     # rows not in the paper: the paper's all-feature number for comparison
+            a.scatter(x, t[ref], marker="_", s=600, color="grey", label="paper, same regime, all 13 features", zorder=3)
+        a.set_xticks(x, [textwrap.fill(str(s), 14) for s in t[label]], fontsize=8)
         a.set_ylim(0, 1.15)
         a.set_ylabel("real-test macro-F1")
         a.legend(fontsize=8, loc="upper right", framealpha=0.9)

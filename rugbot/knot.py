@@ -20,10 +20,10 @@ image up, w up from the plane of the warp threads):
   of a pair).
 
 **Phases.** Each point carries the phase (fraction of the sub-action, 0 < phase <= 1) at which
-it is reached; a sub-action starts wherever the previous one ended (phase 0). The robot
-reaches point i at time phase_i x duration (its joint splines are timed by phase); the person
-reaches it when the minimum-jerk progress of the movement reaches phase_i, so the person is
-quicker mid-movement and slower at its ends, as people are.
+it is reached; a sub-action starts wherever the previous one ended (phase 0). Both performers
+reach point i at time phase_i x duration: the robot along clamped joint splines through the IK
+solutions of the points (with IK points added on the straight line between them), the person
+along the minimum-jerk path through the points (a quintic spline, at rest at both ends).
 
 **Durations.** The task fixes each sub-action's path (its points, hence its length, see
 :func:`path_length_m`) and its events (catching the yarn at the feeder, two beat strokes).

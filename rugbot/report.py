@@ -10,7 +10,7 @@ from rugbot.cache import atomic_path, write_text
 
 
 def _cell(v) -> str:
-    if v is None or (isinstance(v, float) and np.isnan(v)):
+    if v is None or v is pd.NA or (isinstance(v, float) and np.isnan(v)):
         return ""
     if isinstance(v, (float, np.floating)):
         return f"{v:.3f}"

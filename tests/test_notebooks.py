@@ -111,3 +111,20 @@ def test_figure6_is_a_real_confusion_matrix(quick_paper):
     import pandas as pd
     off = pd.read_csv(quick_paper / "fig6_confusions.csv")
     assert len(off) == 42 and off["fraction of true row"].is_monotonic_decreasing
+
+
+def test_notebook_06_measures_the_domain_gap(quick_paper):
+    import pandas as pd
+    from PIL import Image
+    gap = pd.read_csv(quick_paper / "domain_gap.csv")
+    assert list(gap.columns) == ["class", "feature", "sim_mean", "sim_sd", "real_mean", "real_sd"]
+    assert set(gap["feature"]) == {"hook_x", "hook_y", "hook_vx", "hook_vy", "hook_engaged"}
+    clf = pd.read_csv(quick_paper / "domain_classifier.csv")
+    assert list(clf.columns[:4]) == ["features", "auc", "auc_ci_low", "auc_ci_high"]
+    assert ((clf["auc_ci_low"] <= clf["auc"]) & (clf["auc"] <= clf["auc_ci_high"])).all()
+    im = np.asarray(Image.open(quick_paper / "domain_gap.png").convert("RGB"))
+    assert im.shape[1] > 1500 and len(np.unique(im.reshape(-1, 3), axis=0)) > 200
+    t4 = pd.read_csv(quick_paper / "table4_regimes.csv")
+    shared = t4[t4["Regime"].str.contains("shared features only")]
+    assert len(shared) == 2 and shared["Test F1 (paper)"].isna().all()
+    assert sorted(shared["Paper, same regime, all 13 features"]) == [0.112, 0.88]
