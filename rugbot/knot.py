@@ -91,6 +91,7 @@ class Via:
     tol_m: float     # how far a performer may pass from it and still do the task
     why: str         # the reason for the point and its tolerance
     frame: str = "pair"
+    event: str = ""  # a task event that happens here: "catch yarn" (GRASP), "release yarn" (BEAT)
 
 
 @dataclass(frozen=True)
@@ -126,9 +127,9 @@ class Knot:
     rest_w: float = 0.006                # the cradle holds the tip just above the thread plane
     lift_w: float = 0.040                # RESET first lifts off the row, clear of the pile
 
-    def key(self) -> str:
-        """Stable hash of the geometry (caches of both domains key on it)."""
-        return stable_hash(asdict(self))
+    def key(self, warp: WarpParams) -> str:
+        """Stable hash of every point of every sub-action on ``warp`` (caches of both domains key on it)."""
+        return stable_hash([asdict(v) for a in SubAction for v in self.vias(a, warp)])
 
     # -----------------------------------------------------------------------------------------
     def vias(self, action: SubAction, warp: WarpParams) -> tuple[Via, ...]:
@@ -143,7 +144,8 @@ class Knot:
                 Via("at the feeder", 0.70, 0.0, fv, self.feeder_w, 0.003,
                     "the hook must reach the yarn lying across the pair: within about a yarn's width"),
                 Via("yarn caught", 0.85, 0.0, fv, self.feeder_w, 0.003,
-                    "held while the yarn is caught (the robot's jaw closes, the person's barb takes it)"),
+                    "held while the yarn is caught (the robot's jaw closes, the person's barb takes it)",
+                    event="catch yarn"),
                 Via("yarn lifted", 1.00, 0.0, fv - 0.004, 0.012, 0.004,
                     "lifted with the yarn and turned toward the knot row"),
             )
@@ -181,7 +183,7 @@ class Knot:
             bv = self.beat_v
             return (
                 Via("above the new knot", 0.20, 0.0, 0.006, self.beat_lift_w, 0.004,
-                    "the tails released, the hook over the new knot"),
+                    "the tails released, the hook over the new knot", event="release yarn"),
                 Via("first stroke on the beat line", 0.40, 0.0, bv, self.beat_w, 0.003,
                     "press the knot down onto the previous row's top edge"),
                 Via("lifted between strokes", 0.60, 0.0, 0.004, self.beat_lift_w, 0.004,
@@ -257,7 +259,7 @@ class Knot:
         rows = []
         for a in SubAction:
             for i, v in enumerate(self.vias(a, warp)):
-                rows.append({"sub-action": a.name, "point": i, "name": v.name, "phase": v.phase, "frame": v.frame,
+                rows.append({"sub-action": a.name, "point": i, "name": v.name, "phase": v.phase, "frame": v.frame, "event": v.event,
                              "u mm": round(v.u * 1000, 1), "v mm": round(v.v * 1000, 1), "w mm": round(v.w * 1000, 1),
                              "tolerance mm": round(v.tol_m * 1000, 1), "why": v.why})
         return pd.DataFrame(rows)

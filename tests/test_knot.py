@@ -129,4 +129,4 @@ def test_choreography_table_and_path_lengths():
     assert set(t["sub-action"]) == {a.name for a in SubAction}
     assert (t["tolerance mm"] > 0).all() and t["why"].str.len().min() > 10
     assert all(knot.path_length_m(a, P.warp) > 0.02 for a in SubAction)
-    assert KNOT.key() != dataclasses.replace(KNOT, feeder_v=0.02).key()
+    assert KNOT.key(P.warp) != dataclasses.replace(KNOT, feeder_v=0.02).key(P.warp)

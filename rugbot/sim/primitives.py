@@ -52,8 +52,8 @@ def waypoints(label: SubAction, warp: WarpParams, knot: Knot = KNOT) -> list[Way
     a = SubAction(label)
     vias = knot.vias(a, warp)
     o, c = GRIP_OPEN, GRIP_CLOSED
-    if a == SubAction.GRASP:       # open until the yarn is caught, then closed on it
-        caught = next(i for i, v in enumerate(vias) if v.name == "yarn caught")
+    if a == SubAction.GRASP:       # open until the knot's "catch yarn" point, then closed on the yarn
+        caught = next((i for i, v in enumerate(vias) if v.event == "catch yarn"), len(vias) - 1)
         return [Waypoint(v, o if i < caught else c) for i, v in enumerate(vias)]
     if a in (SubAction.LOOP_R, SubAction.LOOP_L):
         side = 1 if a == SubAction.LOOP_R else -1

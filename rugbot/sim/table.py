@@ -38,7 +38,7 @@ def cache_key(params: Params) -> str:
     for k in _NOT_IN_KEY:
         sim.pop(k)
     return stable_hash({"sim": sim, "warp": params.warp.model_dump(mode="json"), "seed": params.seed, "code": CODE_VERSION,
-                        "knot": KNOT.key()})
+                        "knot": KNOT.key(params.warp)})
 
 
 def paths(params: Params) -> tuple[Path, Path]:

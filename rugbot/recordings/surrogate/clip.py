@@ -163,4 +163,4 @@ def surrogate_key(p: Params) -> str:
     tp = p.tracking
     return stable_hash({"v": SURROGATE_VERSION, "seed": p.seed, "recordings": rp, "warp": p.warp.model_dump(mode="json"),
                         "markers": [tp.aruco_dictionary, list(tp.marker_ids)],
-                        "physics": [asdict(Rig()), asdict(Scene()), asdict(Human())], "knot": KNOT.key()})
+                        "physics": [asdict(Rig()), asdict(Scene()), asdict(Human())], "knot": KNOT.key(p.warp)})
