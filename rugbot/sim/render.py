@@ -124,16 +124,16 @@ def figure5(ctx: Context, ep: Episode, width: int = 640, height: int = 480):
     u, v = sc.camera.project(ep.tip[f_wide]) * [sx, sy]
     u0, v0, u1, v1 = np.array(sc.box_px) * [sx, sy, sx, sy]
 
-    fig = plt.figure(figsize=(12, 7.0))
-    gs = fig.add_gridspec(2, 6, height_ratios=[1.0, 0.74], hspace=0.14, wspace=0.06, bottom=0.05, top=0.93)
+    fig = plt.figure(figsize=(12, 7.3))
+    gs = fig.add_gridspec(2, 6, height_ratios=[1.0, 0.74], hspace=0.16, wspace=0.06, bottom=0.07, top=0.89)
     ax = fig.add_subplot(gs[0, 0:3])
     ax.imshow(wide)
-    ax.set_title(f"Wide view: SO-101 with hook at the warp (LOOP_R, frame {f_wide})", fontsize=10)
+    ax.set_title(f"Wide view: SO-101 at the warp\n(LOOP_R, frame {f_wide})", fontsize=10)
     ax = fig.add_subplot(gs[0, 3:6])
     ax.imshow(over)
     ax.add_patch(Rectangle((u0, v0), u1 - u0, v1 - v0, fill=False, ec="#00c8ff", lw=1.2, ls="--"))
     ax.plot([u], [v], marker="+", ms=14, mew=1.8, color="#00ff66")
-    ax.set_title("Overhead camera (features' view): warp box (dashed), projected hook tip (green +)", fontsize=10)
+    ax.set_title("Overhead camera (the features' view):\nwarp box dashed, projected hook tip green +", fontsize=10)
     for k, (img, lab, f) in enumerate(close):
         ax = fig.add_subplot(gs[1, 2 * k:2 * k + 2])
         ax.imshow(img)
@@ -143,7 +143,7 @@ def figure5(ctx: Context, ep: Episode, width: int = 640, height: int = 480):
         a.set_yticks([])
     fig.suptitle(f"MuJoCo simulation (episode {ep.index}, {len(ep.table)} frames): SO-101 + hook end-effector, "
                  "warp frame and scripted yarn", fontsize=11, y=0.995)
-    fig.text(0.5, 0.045, "Close-ups look from beyond the warp toward the weaver (the weaver's right is on the image left); "
+    fig.text(0.5, 0.03, "Close-ups look from beyond the warp toward the weaver (the weaver's right is on the image left); "
              "previous rows of pile lie below the knot row.", ha="center", fontsize=8.5, color="0.3")
     return fig
 
