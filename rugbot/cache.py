@@ -26,12 +26,16 @@ def cache_dir(*parts: str) -> Path:
     return d
 
 
-def out_dir(profile: str | None = None) -> Path:
-    """Output folder for tables and figures.
+def out_dir(profile=None) -> Path:
+    """Output folder for tables and figures, for a :class:`rugbot.params.Params` (or a profile name).
 
-    ``RUGBOT_OUT`` wins; otherwise the paper profile writes to ``figures/`` and any other
-    profile to ``out/<profile>/`` so a quick run never touches the committed figures.
+    ``RUGBOT_OUT`` wins; otherwise ``params/paper.yaml`` as it stands writes to ``figures/`` and
+    anything else to ``out/<run name>/`` (:attr:`rugbot.params.Params.run_name`: the profile, or
+    profile-<params hash> for a copied file or overrides), so a quick or tweaked run never
+    touches the committed figures.
     """
+    if profile is not None and not isinstance(profile, str):
+        profile = profile.run_name
     env = os.environ.get("RUGBOT_OUT")
     if env:
         d = Path(env)

@@ -14,10 +14,11 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from rugbot.features import ABLATIONS
 
@@ -338,9 +339,27 @@ class Params(_Section):
     experiments: ExperimentParams = ExperimentParams()
     vision: VisionParams = VisionParams()
 
+    # where these params came from (set by :func:`load`): a built-in profile file, and the overrides applied
+    _builtin: bool = PrivateAttr(default=False)
+    _overrides: dict = PrivateAttr(default_factory=dict)
+
     def hash(self) -> str:
         """Stable hash of every value (used in the run record)."""
         return stable_hash(self.model_dump(mode="json"))
+
+    @property
+    def overrides(self) -> dict:
+        """The dotted-key overrides :func:`load` applied on top of the file ({} if none)."""
+        return dict(self._overrides)
+
+    @property
+    def run_name(self) -> str:
+        """The output folder's name: the profile for a built-in profile as it stands, else profile-<params hash>.
+
+        Only ``params/paper.yaml`` without overrides is named ``paper`` (and so writes ``figures/``); a
+        copied file or any override gets a name of its own, so no two different runs share a folder.
+        """
+        return self.profile if self._builtin and not self._overrides else f"{self.profile}-{self.hash()[:8]}"
 
     def section_hash(self, *names: str) -> str:
         """Stable hash of just the named sections: caches key on exactly what they depend on."""
@@ -377,15 +396,49 @@ def _one_line(path: str, err: ValidationError) -> str:
     return f"{path}: {loc}: {msg}{extra}"
 
 
-def load(path_or_profile: str | Path) -> Params:
-    """Load and validate a params file, or a profile name (``"paper"``, ``"quick"``)."""
+def apply_overrides(raw: dict, overrides: Mapping[str, Any]) -> dict:
+    """``raw`` (a params mapping) with dotted keys set: ``{"windows.width": 7, "train.epochs": 4}``."""
+    if not isinstance(overrides, Mapping):
+        raise ParamsError(f"overrides: must be a mapping of dotted keys to values (got {type(overrides).__name__})")
+    out = json.loads(json.dumps(raw, default=str))
+    for key, value in overrides.items():
+        parts = str(key).split(".")
+        if not all(parts):
+            raise ParamsError(f"overrides: {key!r}: not a dotted key like 'train.epochs'")
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            nxt = node.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ParamsError(f"overrides: {key}: {'.'.join(parts[:i + 1])} is a value, not a section")
+            node = nxt
+        node[parts[-1]] = json.loads(json.dumps(value, default=str))
+    return out
+
+
+def _validate(raw: dict, name: str) -> Params:
+    try:
+        # JSON mode + strict: "12" is not an int and "yes" is not a bool, but YAML lists are tuples.
+        return Params.model_validate_json(json.dumps(raw, default=str), strict=True)
+    except ValidationError as e:
+        raise ParamsError(_one_line(name, e)) from None
+
+
+def load(path_or_profile: str | Path, overrides: Mapping[str, Any] | None = None) -> Params:
+    """Load and validate a params file, or a profile name (``"paper"``, ``"quick"``), with optional overrides.
+
+    ``overrides`` maps dotted keys to values (``{"windows.width": 7}``); they are validated exactly
+    like the file, and an unknown key or a bad value is refused with one line naming it
+    (``overrides: windows.widht: unknown key (allowed: width)``).
+    """
     p = Path(path_or_profile)
     if str(path_or_profile) in PROFILES:
         p = PARAMS_DIR / f"{path_or_profile}.yaml"
+    elif not p.is_absolute() and not p.exists() and (REPO_ROOT / p).exists():
+        p = REPO_ROOT / p          # a repository-relative path, from anywhere (sections run in notebooks/)
     name = str(path_or_profile)
     try:
         raw = yaml.safe_load(p.read_text())
-    except FileNotFoundError:
+    except (FileNotFoundError, IsADirectoryError):
         raise ParamsError(f"{name}: no such params file (profiles: {', '.join(PROFILES)})") from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
@@ -393,8 +446,12 @@ def load(path_or_profile: str | Path) -> Params:
         raise ParamsError(f"{name}:{where}: not valid YAML ({getattr(e, 'problem', e)})") from None
     if not isinstance(raw, dict):
         raise ParamsError(f"{name}: (top level): must be a mapping of sections")
+    params = _validate(raw, name)
+    if overrides:
+        params = _validate(apply_overrides(raw, overrides), "overrides")
+        params._overrides = {str(k): v for k, v in overrides.items()}
     try:
-        # JSON mode + strict: "12" is not an int and "yes" is not a bool, but YAML lists are tuples.
-        return Params.model_validate_json(json.dumps(raw, default=str), strict=True)
-    except ValidationError as e:
-        raise ParamsError(_one_line(name, e)) from None
+        params._builtin = p.resolve() == (PARAMS_DIR / f"{params.profile}.yaml").resolve() and params.profile in PROFILES
+    except OSError:
+        params._builtin = False
+    return params

@@ -32,9 +32,9 @@ def section_notebooks(notebooks_dir: Path = NOTEBOOKS_DIR) -> list[Path]:
     return sorted(p for p in notebooks_dir.glob("[0-9][0-9]_*.ipynb") if not p.name.startswith("00_"))
 
 
-def executed_dir(profile: str, out: Path) -> Path:
+def executed_dir(run_name: str, out: Path) -> Path:
     """Paper-profile executed notebooks live in ``notebooks/executed/``; others beside their outputs."""
-    d = NOTEBOOKS_DIR / "executed" if profile == "paper" else out / "executed"
+    d = NOTEBOOKS_DIR / "executed" if run_name == "paper" else out / "executed"
     d.mkdir(parents=True, exist_ok=True)
     return d
 
@@ -60,6 +60,43 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def resolve_profile(profile: str | Path) -> str:
+    """A profile name as it is; a path resolved once -- relative to the working directory if it exists
+    there, else to the repository root -- and handed on relative to the repository when it lies inside it
+    (sections run in ``notebooks/``, and :func:`rugbot.params.load` reads repository-relative paths), so
+    no machine path goes into executed notebooks."""
+    if str(profile) in params_mod.PROFILES:
+        return str(profile)
+    path = Path(profile).expanduser()
+    if not path.is_absolute():
+        path = path if path.exists() else REPO_ROOT / path
+    path = path.resolve()
+    return str(path.relative_to(REPO_ROOT)) if path.is_relative_to(REPO_ROOT) else str(path)
+
+
+def parse_only(only) -> list[str] | None:
+    """Sections to run: None (all), a number (1 or "01"), a list of them, or a comma-separated string ("01,03")."""
+    if only is None or only == "" or only == []:
+        return None
+    items = only.split(",") if isinstance(only, str) else [only] if isinstance(only, int) else only
+    if not isinstance(items, (list, tuple)):
+        raise ValueError(f"only: expected a section number, a list of them or a comma-separated string (got {only!r})")
+    out = []
+    for it in items:
+        s = str(it).strip()
+        if isinstance(it, bool) or not s.isdigit() or not 0 < int(s) < 100:
+            raise ValueError(f"only: {it!r} is not a section number (01-99); got {only!r}")
+        out.append(f"{int(s):02d}")
+    return out
+
+
+def _repo_relative(path: str) -> str:
+    try:
+        return os.path.relpath(path, REPO_ROOT) if Path(path).is_absolute() and Path(path).resolve().is_relative_to(REPO_ROOT) else path
+    except (OSError, ValueError):
+        return path
+
+
 def _failure(nb: Path, err: Exception) -> str:
     """One line: which notebook, which cell, what was raised."""
     cell = getattr(err, "exec_count", None)
@@ -68,26 +105,32 @@ def _failure(nb: Path, err: Exception) -> str:
     return f"section {nb.name} failed in {where}: {ename}: {str(evalue).strip().splitlines()[0] if evalue else ''}"
 
 
-def run_paper(profile: str = "quick", only: list[str] | None = None, kernel: str = "python3",
-              progress: bool = True, notebooks_dir: Path = NOTEBOOKS_DIR) -> dict:
-    """Execute every section notebook with ``-p profile <profile>``; write ``MANIFEST.json``.
+def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progress: bool = True,
+              notebooks_dir: Path = NOTEBOOKS_DIR, overrides: dict | None = None) -> dict:
+    """Execute every section notebook with the same ``profile`` and ``overrides``; write ``MANIFEST.json``.
 
-    ``only`` restricts the run to notebooks whose names start with one of the given prefixes
-    (``["01"]``); ``notebooks_dir`` is where the section notebooks are. Returns the manifest. Raises :class:`SectionFailed` naming notebook and cell.
+    ``profile`` is a profile name or a params file (resolved once, see :func:`resolve_profile`);
+    ``overrides`` maps dotted keys to values, validated like the file; ``only`` restricts the run
+    to some sections (:func:`parse_only`); ``notebooks_dir`` is where the section notebooks are.
+    Returns the manifest. Raises :class:`SectionFailed` naming notebook and cell.
     """
     import papermill as pm
     from tqdm.auto import tqdm
 
-    p = params_mod.load(profile)
-    out = default_out_dir(p.profile)
-    exe = executed_dir(p.profile, out)
+    profile = resolve_profile(profile)
+    overrides = dict(overrides or {})
+    only = parse_only(only)
+    p = params_mod.load(profile, overrides=overrides)
+    out = default_out_dir(p)
+    exe = executed_dir(p.run_name, out)
     nbs = section_notebooks(Path(notebooks_dir))
     if only:
-        nbs = [nb for nb in nbs if any(nb.name.startswith(o) for o in only)]
+        nbs = [nb for nb in nbs if nb.name[:2] in only]
     manifest = {
         "git_commit": git_commit(),
         "profile": p.profile,
-        "params_file": str(params_mod.PARAMS_DIR / f"{profile}.yaml") if profile in params_mod.PROFILES else str(profile),
+        "params_file": _repo_relative(str(params_mod.PARAMS_DIR / f"{profile}.yaml") if profile in params_mod.PROFILES else profile),
+        "overrides": overrides,
         "params_hash": p.hash(),
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine()},
@@ -102,7 +145,7 @@ def run_paper(profile: str = "quick", only: list[str] | None = None, kernel: str
         dst = exe / nb.name
         t0 = time.perf_counter()
         try:
-            pm.execute_notebook(str(nb), str(dst), parameters={"profile": profile}, kernel_name=kernel,
+            pm.execute_notebook(str(nb), str(dst), parameters={"profile": profile, "overrides": overrides}, kernel_name=kernel,
                                 cwd=str(notebooks_dir), progress_bar=False, log_output=False)
         except Exception as e:  # papermill raises PapermillExecutionError with the cell and the error
             manifest["notebooks"][nb.stem] = {"seconds": round(time.perf_counter() - t0, 1), "status": "failed"}

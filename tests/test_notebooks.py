@@ -128,3 +128,18 @@ def test_notebook_06_measures_the_domain_gap(quick_paper):
     shared = t4[t4["Regime"].str.contains("shared features only")]
     assert len(shared) == 2 and shared["Test F1 (paper)"].isna().all()
     assert sorted(shared["Paper, same regime, all 13 features"]) == [0.112, 0.88]
+
+
+def test_runner_takes_a_relative_or_absolute_profile_path_and_overrides(tmp_out, tmp_path, monkeypatch):
+    from rugbot.params import PARAMS_DIR
+    monkeypatch.chdir(tmp_path)                               # sections run in notebooks/: the path must be resolved once
+    m = runner.run_paper("params/quick.yaml", only="01", progress=False, overrides={"windows.width": 7})
+    assert m["notebooks"]["01_taxonomy"]["status"] == "ok" and m["overrides"] == {"windows.width": 7}
+    assert m["params_file"] == "params/quick.yaml"            # repository-relative in the record
+    nb = json.loads((tmp_out / "executed" / "01_taxonomy.ipynb").read_text())
+    injected = "".join("".join(c["source"]) for c in nb["cells"] if "injected-parameters" in c["metadata"].get("tags", []))
+    assert 'overrides = {"windows.width": 7}' in injected and 'profile = "params/quick.yaml"' in injected  # no machine path
+    m2 = runner.run_paper(str(PARAMS_DIR / "quick.yaml"), only=[1], progress=False)
+    assert m2["notebooks"]["01_taxonomy"]["status"] == "ok" and m2["params_hash"] != m["params_hash"]
+    with pytest.raises(Exception, match="overrides: windows.widht: unknown key"):
+        runner.run_paper("quick", only="01", progress=False, overrides={"windows.widht": 7})

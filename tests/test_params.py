@@ -81,3 +81,45 @@ def test_cli_check(tmp_path):
     r = subprocess.run([sys.executable, "-m", "rugbot.cli", "params", "check", str(bad)], capture_output=True, text=True)
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "train.epochs" in r.stderr
+
+
+def test_overrides_are_validated_like_the_file_and_change_the_hash_and_the_output_folder(tmp_path, monkeypatch):
+    from rugbot.cache import out_dir
+    monkeypatch.delenv("RUGBOT_OUT", raising=False)
+    base = params.load("quick")
+    tweak = params.load("quick", overrides={"windows.width": 7, "train.epochs": 4})
+    assert tweak.windows.width == 7 and tweak.train.epochs == 4 and tweak.overrides == {"windows.width": 7, "train.epochs": 4}
+    assert tweak.hash() != base.hash() and out_dir(tweak) != out_dir(base)
+    assert out_dir(tweak).name == f"quick-{tweak.hash()[:8]}" and out_dir(base).name == "quick"
+    assert out_dir(params.load("paper")).name == "figures"
+    assert out_dir(params.load("paper", overrides={"train.epochs": 1})).parent.name == "out"
+    copied = tmp_path / "mine.yaml"                   # a copy of paper.yaml keeps "profile: paper" ...
+    copied.write_text((params.PARAMS_DIR / "paper.yaml").read_text())
+    assert out_dir(params.load(copied)).name.startswith("paper-")       # ... but never writes figures/
+    for bad, msg in (({"windows.widht": 7}, r"overrides: windows.widht: unknown key \(allowed: width\)"),
+                     ({"train.epochs": "4"}, r"overrides: train.epochs: Input should be a valid integer"),
+                     ({"train.epochs.x": 1}, r"overrides: train.epochs.x: train.epochs is a value, not a section"),
+                     ({"windows.width": 8}, r"overrides: windows.width: .*odd"),
+                     ([("windows.width", 7)], r"overrides: must be a mapping")):
+        with pytest.raises(params.ParamsError, match=msg):
+            params.load("quick", overrides=bad)
+
+
+def test_only_accepts_numbers_lists_and_comma_strings_and_refuses_the_rest():
+    from rugbot import runner
+    assert runner.parse_only(None) is None and runner.parse_only(1) == ["01"] and runner.parse_only("01") == ["01"]
+    assert runner.parse_only("1,3") == ["01", "03"] and runner.parse_only([1, "03"]) == ["01", "03"]
+    for bad in ('["01"]', "0", "x", [True], 1.5):
+        with pytest.raises(ValueError, match="only:"):
+            runner.parse_only(bad)
+
+
+def test_profile_paths_resolve_from_the_working_directory_or_the_repository(tmp_path, monkeypatch):
+    from rugbot import runner
+    monkeypatch.chdir(tmp_path)
+    assert runner.resolve_profile("params/quick.yaml") == "params/quick.yaml"     # found in the repository, named relative to it
+    assert params.load("params/quick.yaml").profile == "quick"                   # which load reads from anywhere
+    (tmp_path / "params").mkdir()
+    (tmp_path / "params" / "quick.yaml").write_text((params.PARAMS_DIR / "quick.yaml").read_text())
+    assert runner.resolve_profile("params/quick.yaml") == str(tmp_path / "params" / "quick.yaml")  # the working directory wins
+    assert runner.resolve_profile("quick") == "quick"
