@@ -157,10 +157,17 @@ def domain_classifier(ft: pd.DataFrame, width: int = 11, per_domain: int = 20_00
 # ---------------------------------------------------------------------------------------------
 # Figure
 # ---------------------------------------------------------------------------------------------
+def real_label(ft: pd.DataFrame) -> str:
+    """What the real rows are: "real (surrogate)", "real (recorded)" or, for a mix, "real"."""
+    src = set(ft.loc[ft["domain"] == "real", "source"].astype(str))
+    return f"real ({src.pop()})" if len(src) == 1 else "real"
+
+
 def plot_gap(ft: pd.DataFrame, points_per_class: int = 1500, seed: int = 0):
     """Per-class segment-length distributions (top) and hook-position clouds (bottom), both domains."""
     import matplotlib.pyplot as plt
 
+    real = real_label(ft)
     colours = {"sim": "#4C72B0", "real": "#DD8452"}
     fig = plt.figure(figsize=(15, 6.6))
     gs = fig.add_gridspec(2, len(NAMES), height_ratios=[1.0, 1.25], hspace=0.28, wspace=0.08,
@@ -179,7 +186,7 @@ def plot_gap(ft: pd.DataFrame, points_per_class: int = 1500, seed: int = 0):
             b.set(facecolor=colours[dom], alpha=0.75)
         for m in bp["medians"]:
             m.set(color="black")
-        ax.plot([], [], color=colours[dom], lw=8, alpha=0.75, label="real (surrogate)" if dom == "real" else "sim")
+        ax.plot([], [], color=colours[dom], lw=8, alpha=0.75, label=real if dom == "real" else "sim")
     ax.set_xticks(pos, NAMES)
     ax.set_ylabel("segment length (frames at 20 fps)")
     ax.set_title("How long each sub-action lasts (boxes: quartiles; whiskers 1.5 IQR)", loc="left", fontsize=10)
@@ -203,7 +210,7 @@ def plot_gap(ft: pd.DataFrame, points_per_class: int = 1500, seed: int = 0):
         if c:
             bx.set_yticklabels([])
     fig.text(0.5, 0.025, "hook position, normalised to the warp-frame box (x right, y toward the weaver); "
-             "X = class mean; blue sim, orange real (surrogate)", ha="center", fontsize=9)
+             f"X = class mean; blue sim, orange {real}", ha="center", fontsize=9)
     fig.suptitle("Domain gap on the shared features: durations and positions per sub-action", fontsize=12)
     return fig
 

@@ -65,3 +65,7 @@ def test_gap_table_and_durations():
     assert np.allclose(d["sim_mean"], d["real_mean"]) and np.allclose(d["sim / real"], 1.0)
     segs = domain.segment_durations(ft)
     assert segs["frames"].sum() == len(ft)
+    assert domain.real_label(ft.assign(source="surrogate")) == "real (surrogate)"
+    mixed = ft.assign(source=np.where(ft["episode"].str.endswith("0"), "recorded", "surrogate"))
+    assert domain.real_label(mixed) == "real"
+    assert domain.real_label(ft.assign(source=np.where(ft["domain"] == "real", "recorded", "sim"))) == "real (recorded)"
