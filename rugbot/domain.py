@@ -29,17 +29,20 @@ FEATURE_SETS = {
 }
 
 
+def _by_domain(df: pd.DataFrame, keys: list[str], values) -> pd.DataFrame:
+    """Mean and sd (ddof 1) of ``values`` per ``keys`` and domain, as columns sim_mean, sim_sd, real_mean, real_sd."""
+    g = df.groupby(keys + ["domain"])[values].agg(["mean", "std"])
+    return g.unstack("domain").reindex(columns=pd.MultiIndex.from_product([g.columns.get_level_values(0).unique(),
+                                                                           ["mean", "std"], ["sim", "real"]]))
+
+
 def gap_table(ft: pd.DataFrame, features=SHARED) -> pd.DataFrame:
     """``class, feature, sim_mean, sim_sd, real_mean, real_sd`` (and the difference) over every frame of each domain."""
-    rows = []
-    for c, name in enumerate(NAMES):
-        sel = ft["label"].to_numpy() == c
-        for f in features:
-            s = ft.loc[sel & (ft["domain"] == "sim").to_numpy(), f].to_numpy(dtype=np.float64)
-            r = ft.loc[sel & (ft["domain"] == "real").to_numpy(), f].to_numpy(dtype=np.float64)
-            rows.append({"class": name, "feature": f,
-                         "sim_mean": s.mean() if len(s) else np.nan, "sim_sd": s.std(ddof=1) if len(s) > 1 else np.nan,
-                         "real_mean": r.mean() if len(r) else np.nan, "real_sd": r.std(ddof=1) if len(r) > 1 else np.nan})
+    g = _by_domain(ft, ["label"], list(features)).reindex(range(len(NAMES)))
+    rows = [{"class": NAMES[c], "feature": f,
+             "sim_mean": g.loc[c, (f, "mean", "sim")], "sim_sd": g.loc[c, (f, "std", "sim")],
+             "real_mean": g.loc[c, (f, "mean", "real")], "real_sd": g.loc[c, (f, "std", "real")]}
+            for c in range(len(NAMES)) for f in features]
     df = pd.DataFrame(rows)
     df["diff"] = df["sim_mean"] - df["real_mean"]
     return df
@@ -58,12 +61,11 @@ def segment_durations(ft: pd.DataFrame) -> pd.DataFrame:
 
 def duration_table(ft: pd.DataFrame) -> pd.DataFrame:
     """Per class: mean and sd of segment length in frames in each domain, and their ratio."""
-    d = segment_durations(ft)
-    g = d.groupby(["class", "domain"])["frames"].agg(["mean", "std"]).unstack("domain")
+    g = _by_domain(segment_durations(ft), ["class"], ["frames"]).reindex(NAMES)["frames"]
     out = pd.DataFrame({"class": NAMES})
     for dom in ("sim", "real"):
-        out[f"{dom}_mean"] = [g.loc[c, ("mean", dom)] if c in g.index and ("mean", dom) in g.columns else np.nan for c in NAMES]
-        out[f"{dom}_sd"] = [g.loc[c, ("std", dom)] if c in g.index and ("std", dom) in g.columns else np.nan for c in NAMES]
+        out[f"{dom}_mean"] = g[("mean", dom)].to_numpy()
+        out[f"{dom}_sd"] = g[("std", dom)].to_numpy()
     out["sim / real"] = out["sim_mean"] / out["real_mean"]
     return out
 

@@ -31,13 +31,13 @@ How long a performer takes to cover that path is the performer's speed, not the 
 
 * the robot: ``sim.durations_s`` (reasons in :class:`rugbot.params.SimDurations`) -- one
   episode is one run of three knots in the paper's ~950 frames (283,968 frames / 299
-  episodes), so the SO-101 covers the knot's paths at 1-2 cm/s (BEAT's short strokes and
-  RESET's long move at ~6-7 cm/s): slowly enough to carry the yarn, and the STS3215 servos
+  episodes), so the SO-101 covers the knot's paths at 1.2-2.4 cm/s (BEAT's strokes and RESET's
+  long move at 6-7 cm/s): slowly enough to carry the yarn, and the STS3215 servos
   track their joint splines to the knot's millimetre tolerances at that pace;
 * the person: ``Human.median_s`` (reasons in :mod:`rugbot.recordings.surrogate.motion`) -- a
   practised weaver's sub-action lasts under a second, set by one fact of §3.2 (a clip of three
-  knots is ~335 frames at 20 fps): 4-7 cm/s along the same paths (BEAT's strokes and RESET's
-  return ~22 cm/s).
+  knots is ~335 frames at 20 fps): 3.7-6.6 cm/s along the same paths (BEAT's strokes and
+  RESET's return ~22 cm/s).
 
 The robot is 2.2-3.6x slower than the person, sub-action by sub-action (2.8x over a run: ~950
 against ~335 frames). That is a fact of execution, and it is left in the data, not hidden.

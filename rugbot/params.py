@@ -71,8 +71,9 @@ class SimDurations(_Section):
     where the robot must be careful: the loops carry the yarn around and under a thread (~5 cm of
     path at ~1.5 cm/s, so the servos stay within the knot's 3 mm tolerances), GRASP descends
     onto the yarn and waits ~0.3 s for the STS3215 jaw to close, PULL draws the tails 4 cm at
-    ~2 cm/s so the knot tightens without the yarn slipping from the jaw; BEAT's strokes, the
-    28 mm ADVANCE hop and RESET's ~22 cm return carry no yarn and go faster (~6 cm/s).
+    ~2 cm/s so the knot tightens without the yarn slipping from the jaw; the 4 cm ADVANCE hop
+    takes 1.6 s (2.4 cm/s), and BEAT's 14 cm of strokes and RESET's 22 cm return carry no yarn
+    and go faster (6-7 cm/s). Path lengths: :func:`rugbot.knot.path_length_m`.
     """
 
     grasp: float = Field(2.6, gt=0.1, le=30, description="GRASP: take the yarn at the feeder (s)")

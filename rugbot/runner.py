@@ -90,13 +90,6 @@ def parse_only(only) -> list[str] | None:
     return out
 
 
-def _repo_relative(path: str) -> str:
-    try:
-        return os.path.relpath(path, REPO_ROOT) if Path(path).is_absolute() and Path(path).resolve().is_relative_to(REPO_ROOT) else path
-    except (OSError, ValueError):
-        return path
-
-
 def _failure(nb: Path, err: Exception) -> str:
     """One line: which notebook, which cell, what was raised."""
     cell = getattr(err, "exec_count", None)
@@ -129,7 +122,7 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     manifest = {
         "git_commit": git_commit(),
         "profile": p.profile,
-        "params_file": _repo_relative(str(params_mod.PARAMS_DIR / f"{profile}.yaml") if profile in params_mod.PROFILES else profile),
+        "params_file": f"params/{profile}.yaml" if profile in params_mod.PROFILES else profile,   # resolved: repo-relative if inside
         "overrides": overrides,
         "params_hash": p.hash(),
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
