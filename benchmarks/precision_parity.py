@@ -31,7 +31,14 @@ from rugbot import data, params as params_mod, runs  # noqa: E402
 
 def faithful(p: params_mod.Params) -> params_mod.Params:
     """The same profile on the paper's exact training path."""
-    return p.model_copy(update={"train": p.train.model_copy(update={"precision": "fp32", "center_token_only": False})})
+    return p.model_copy(update={"train": p.train.model_copy(update={
+        "precision": "fp32", "center_token_only": False, "dropout_masks": "torch", "attention": "sdpa"})})
+
+
+def tag(q: params_mod.Params) -> str:
+    t = q.train
+    return "+".join([t.precision] + (["centre"] if t.center_token_only else [])
+                    + (["packed"] if t.dropout_masks == "packed" else []) + (["matmul"] if t.attention == "matmul" else []))
 
 
 def main() -> None:
@@ -44,7 +51,7 @@ def main() -> None:
     workers = args.workers or p.experiments.workers
     ft = data.frame_table(p, progress=False)
     configs = {"profile": p, "faithful": faithful(p)}
-    tags = {name: f"{q.train.precision}{'+centre' if q.train.center_token_only else ''}" for name, q in configs.items()}
+    tags = {name: tag(q) for name, q in configs.items()}
     if tags["profile"] == tags["faithful"]:
         sys.exit(f"profile {args.profile} already trains on the faithful path ({tags['faithful']}); nothing to compare")
 

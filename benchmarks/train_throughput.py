@@ -75,23 +75,31 @@ def train_reference(xw: np.ndarray, y: np.ndarray, epochs: int, batch: int, seed
     return epochs * len(y) / (time.perf_counter() - t0)
 
 
+def _net_cfg(opt, batch, epochs, threads):
+    """The network and engine configuration of one option (precision, centre, dropout masks, attention)."""
+    prec, center, masks, att = opt
+    net = TransformerNet(13, 11, center_token_only=center, attention=att)
+    return net, TrainConfig(batch_size=batch, epochs=epochs, precision=prec, dropout_masks=masks, attention=att,
+                            threads=threads)
+
+
 def _one_run(job):
     """A worker of the "one run per core" option: one seed, one torch thread."""
-    xtr, ytr, xte, yte, prec, center, seed, epochs, batch = job
+    xtr, ytr, xte, yte, opt, seed, epochs, batch = job
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    net = TransformerNet(13, 11, center_token_only=center)
+    net, cfg = _net_cfg(opt, batch, epochs, 1)
     t0 = time.time()
-    fit(net, xtr, ytr, TrainConfig(batch_size=batch, epochs=epochs, precision=prec, threads=1), seed=seed, progress=False)
+    fit(net, xtr, ytr, cfg, seed=seed, progress=False)
     t1 = time.time()
     return t0, t1, metrics.macro_f1(yte, predict_logits(net, xte).argmax(1))
 
 
-def per_core(xtr, ytr, xte, yte, prec, center, args):
+def per_core(xtr, ytr, xte, yte, opt, args):
     """All seeds at once, one process per seed with one thread: aggregate windows/s over the wall."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
-    jobs = [(xtr, ytr, xte, yte, prec, center, s, args.epochs, args.batch) for s in range(args.seeds)]
+    jobs = [(xtr, ytr, xte, yte, opt, s, args.epochs, args.batch) for s in range(args.seeds)]
     with ProcessPoolExecutor(min(args.threads, args.seeds), mp_context=get_context("spawn")) as ex:
         out = list(ex.map(_one_run, jobs))
     wall = max(t1 for _, t1, _ in out) - min(t0 for t0, _, _ in out)
@@ -131,17 +139,21 @@ def main(argv=None):
 
     # Interleaved by seed (reference, then every engine configuration), so a busy machine slows all
     # of them alike; windows/s is wall-clock, cpu = windows per process-CPU-second (robust on a busy box).
-    options = {"fp32": ("fp32", False), "bf16": ("bf16", False), "center": ("fp32", True), "bf16+center": ("bf16", True)}
+    options = {"fp32": ("fp32", False, "torch", "sdpa"), "bf16": ("bf16", False, "torch", "sdpa"),
+               "center": ("fp32", True, "torch", "sdpa"), "bf16+center": ("bf16", True, "torch", "sdpa"),
+               # the engine options of rugbot.train, added one at a time on top of bf16+center
+               "master+center": ("bf16_master", True, "torch", "sdpa"),
+               "master+center+packed": ("bf16_master", True, "packed", "sdpa"),
+               "fast": ("bf16_master", True, "packed", "matmul")}
     res = {n: {"wps": [], "cpu": [], "f1": []} for n in ["reference", *options]}
     xw = xtr.batch(np.arange(len(xtr)))                   # the reference's materialised windows
     for seed in range(args.seeds):
         c0 = time.process_time()
         res["reference"]["wps"].append(train_reference(xw, ytr, args.epochs, args.batch, seed))
         res["reference"]["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))
-        for name, (prec, center) in options.items():
+        for name, opt in options.items():
             torch.manual_seed(seed)
-            net = TransformerNet(13, 11, center_token_only=center)
-            cfg = TrainConfig(batch_size=args.batch, epochs=args.epochs, precision=prec, threads=args.threads)
+            net, cfg = _net_cfg(opt, args.batch, args.epochs, args.threads)
             c0 = time.process_time()
             h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
             res[name]["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))
@@ -150,8 +162,8 @@ def main(argv=None):
     for r in res.values():
         r["wps"], r["cpu"] = float(np.median(r["wps"])), float(np.median(r["cpu"]))
     if args.threads > 1:          # "one run per core": the seeds run side by side, one thread each
-        for name in ("fp32", "bf16+center"):
-            wps, f1s = per_core(xtr, ytr, xte, yte, *options[name], args)
+        for name in ("fp32", "bf16+center", "fast"):
+            wps, f1s = per_core(xtr, ytr, xte, yte, options[name], args)
             res[f"{name} per-core"] = {"wps": wps, "cpu": float("nan"), "f1": f1s}
     ref, ref_cpu = res["reference"]["wps"], res["reference"]["cpu"]
     res.pop("reference")
@@ -178,6 +190,15 @@ def main(argv=None):
     parity = " ".join(f"parity_{tag(n)}={'yes' if r['match'] else 'no'}" for n, r in res.items() if n != "fp32")
     f1 = " ".join(f"f1_{tag(n)}={np.mean(r['f1']):.3f}" for n, r in res.items())
     percore = f"fp32_percore_ratio={res['fp32 per-core']['wps'] / ref:.2f} " if "fp32 per-core" in res else ""
+    # the engine's fast path against today's bf16 + centre path: one run per core, all cores (the
+    # way the grid trains), and per process-CPU-second of a single run
+    if "fast per-core" in res:
+        vs = res["fast per-core"]["wps"] / res["bf16+center per-core"]["wps"]
+    else:
+        vs = res["fast"]["wps"] / res["bf16+center"]["wps"]
+    vs_cpu = res["fast"]["cpu"] / res["bf16+center"]["cpu"]
+    print(f"fast path vs bf16+center: {vs:.2f}x in total (one run per core), {vs_cpu:.2f}x per CPU-second of one run")
+    percore += f"vs_bf16_centre={vs:.2f} vs_bf16_centre_cpu={vs_cpu:.2f} "
     print(f"RESULT train_throughput {res[best]['wps']:.0f} windows/s ratio={res[best]['wps'] / ref:.2f} "
           f"fp32_ratio={res['fp32']['wps'] / ref:.2f} best={best.replace(' ', '_')} reference={ref:.0f} {percore}"
           f"fp32_cpu_ratio={res['fp32']['cpu'] / ref_cpu:.2f} {parity} {f1} threads={args.threads} seconds={total:.0f}")

@@ -78,8 +78,14 @@ train:                      # §2.4
   lr: 0.001
   epochs: 12
   seeds: [0, 1, 2]
-  precision: bf16           # measured speed options (not the paper's): F1 parity and speed-up in
-  center_token_only: true   # benchmarks/precision_parity.py; the paper's path is fp32 / false
+  # measured speed options (not the paper's; the paper's path is fp32 / false / torch / sdpa):
+  # F1 parity over the three seeds and speed-up in benchmarks/precision_parity.py, per option
+  # on small data in benchmarks/train_throughput.py; why each exists: rugbot/train.py
+  precision: bf16_master    # bf16 compute from fp32 master weights cast once a step
+  center_token_only: true   # last layer: the centre token only (the same function)
+  dropout_masks: packed     # the same Bernoulli masks from packed random bits
+  attention: matmul         # attention as two batched matmuls, softmax over keys key-major (same function)
+  device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   max_train_windows: null
   threads: null              # null = all cores for one run
   eval_batch_size: 8192

@@ -78,8 +78,11 @@ train:                      # §2.4
   lr: 0.001
   epochs: 2
   seeds: [0, 1]
-  precision: fp32
+  precision: fp32           # the paper's path (quick runs test it; the speed options: params/paper.yaml)
   center_token_only: false
+  dropout_masks: torch
+  attention: sdpa
+  device: auto
   max_train_windows: 4000
   threads: null              # null = all cores for one run
   eval_batch_size: 8192

@@ -12,6 +12,7 @@ import contextlib
 import json
 import os
 import tempfile
+import time
 from pathlib import Path
 
 from rugbot.params import REPO_ROOT
@@ -77,3 +78,54 @@ def write_text(path: str | Path, text: str) -> Path:
 
 def write_json(path: str | Path, obj) -> Path:
     return write_text(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+
+
+# ------------------------------------------------------------------------------------------
+# Data stages: which expensive intermediates a run generated and which it read back
+# ------------------------------------------------------------------------------------------
+STAGE_LOG_ENV = "RUGBOT_STAGE_LOG"   # set by the paper runner; every kernel it starts inherits it
+
+
+@contextlib.contextmanager
+def data_stage(name: str):
+    """Time one data stage (``sim``, ``recordings``, ``vision embeddings``) and log it.
+
+    Yields a dict; set ``["generated"] = True`` when the stage computed something instead of
+    reading its cache. When ``RUGBOT_STAGE_LOG`` names a file, one JSON line is appended to it
+    (``{"stage", "generated", "seconds"}``); :func:`stage_summary` folds the lines into the
+    manifest's ``data`` field. Without it this only times.
+    """
+    rec = {"generated": False}
+    t0 = time.perf_counter()
+    yield rec
+    path = os.environ.get(STAGE_LOG_ENV)
+    if path:
+        line = json.dumps({"stage": name, "generated": bool(rec["generated"]),
+                           "seconds": round(time.perf_counter() - t0, 2)})
+        with open(path, "a") as f:          # one short line per write: appends do not interleave
+            f.write(line + "\n")
+
+
+def stage_summary(path: str | Path, stages=("sim", "recordings", "vision embeddings")) -> tuple[dict, dict]:
+    """``({stage: "generated" | "cached" | "not run"}, {stage: seconds})`` from a stage log.
+
+    A stage is "generated" when any section generated it; its seconds are those of the calls
+    that generated it (else of the cache reads). A malformed line is skipped, not fatal.
+    """
+    recs: dict[str, list[dict]] = {s: [] for s in stages}
+    try:
+        lines = Path(path).read_text().splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        try:
+            r = json.loads(line)
+            recs.setdefault(str(r["stage"]), []).append({"generated": bool(r["generated"]), "seconds": float(r["seconds"])})
+        except (ValueError, KeyError, TypeError):
+            continue
+    status, seconds = {}, {}
+    for s, rs in recs.items():
+        gen = [r for r in rs if r["generated"]]
+        status[s] = "generated" if gen else ("cached" if rs else "not run")
+        seconds[s] = round(sum(r["seconds"] for r in (gen or rs)), 1)
+    return status, seconds

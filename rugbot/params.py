@@ -223,8 +223,17 @@ class TrainParams(_Section):
     lr: float = Field(1e-3, gt=0, le=1)
     epochs: int = Field(12, ge=1, le=10_000)
     seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1)
-    precision: Literal["fp32", "bf16"] = Field("fp32", description="bf16 autocast is a named speed option, not the paper's")
+    precision: Literal["fp32", "bf16", "bf16_master"] = Field(
+        "fp32", description="fp32 is the paper's; bf16 = per-op autocast; bf16_master = bf16 compute from fp32 master "
+                            "weights cast once a step (named speed options, rugbot/train.py)")
     center_token_only: bool = Field(False, description="Transformer: compute only the centre token in the last layer")
+    dropout_masks: Literal["torch", "packed"] = Field(
+        "torch", description="Transformer dropout masks: torch's Bernoulli, or the same Bernoulli(1-p) from packed random bits")
+    attention: Literal["sdpa", "matmul"] = Field(
+        "sdpa", description="Transformer attention: F.scaled_dot_product_attention, or two batched matmuls with the "
+                            "softmax over keys in a key-major layout (faster for T = 11 on CPU; the same function)")
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        "auto", description="auto = CUDA when torch sees a GPU, else the CPU; on CUDA the CPU-only options are left out")
     max_train_windows: int | None = Field(None, ge=1, description="subsample training windows (quick profile only)")
     bootstrap: int = Field(1000, ge=0, le=100_000, description="bootstrap resamples over test clips for the 95% interval")
     threads: int | None = Field(None, ge=1, le=1024, description="torch threads for one run; null = all cores")

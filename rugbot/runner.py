@@ -14,7 +14,7 @@ from importlib import metadata
 from pathlib import Path
 
 from rugbot import params as params_mod
-from rugbot.cache import out_dir as default_out_dir, write_json
+from rugbot.cache import STAGE_LOG_ENV, out_dir as default_out_dir, stage_summary, write_json
 from rugbot.params import REPO_ROOT
 
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
@@ -58,6 +58,29 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+def machine() -> dict:
+    """The machine a run ran on: CPU count and model, the flags that pick torch's kernels, torch's
+    threads and the GPU if any -- so two runs' machines can be told apart."""
+    info = {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine()}
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        text = ""
+    for line in text.splitlines():
+        if line.startswith("model name") and "cpu_model" not in info:
+            info["cpu_model"] = line.split(":", 1)[1].strip()
+        if line.startswith("flags") and "cpu_flags" not in info:
+            flags = set(line.split(":", 1)[1].split())
+            info["cpu_flags"] = sorted(f for f in flags if f.startswith(("avx", "amx", "fma", "f16c")))
+    try:
+        import torch
+        info["torch_threads"] = torch.get_num_threads()
+        info["cuda"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else None
+    except Exception:  # torch missing or broken: the manifest still gets written
+        pass
+    return info
 
 
 def resolve_profile(profile: str | Path) -> str:
@@ -105,9 +128,10 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     ``profile`` is a profile name or a params file (resolved once, see :func:`resolve_profile`);
     ``overrides`` maps dotted keys to values, validated like the file; ``only`` restricts the run
     to some sections (:func:`parse_only`); ``notebooks_dir`` is where the section notebooks are.
-    Returns the manifest. Raises :class:`SectionFailed` naming notebook and cell.
+    Returns the manifest, whose ``data`` field says for each data stage (sim, recordings, vision
+    embeddings) whether this run generated it or read it from the cache, and ``data_seconds``
+    how long that took. Raises :class:`SectionFailed` naming notebook and cell.
     """
-    import papermill as pm
     from tqdm.auto import tqdm
 
     profile = resolve_profile(profile)
@@ -126,13 +150,41 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
         "overrides": overrides,
         "params_hash": p.hash(),
         "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "processor": platform.machine()},
+        "machine": machine(),
         "packages": package_versions(),
         "output_dir": os.path.relpath(out, REPO_ROOT),
         "notebooks": {},
     }
     t_all = time.perf_counter()
+    # every data stage a section's kernel runs appends a line here (rugbot.cache.data_stage)
+    stage_log = out / ".stages.jsonl"
+    stage_log.unlink(missing_ok=True)
+    old_env = os.environ.get(STAGE_LOG_ENV)
+    os.environ[STAGE_LOG_ENV] = str(stage_log)
+
+    def stages():
+        manifest["data"], manifest["data_seconds"] = stage_summary(stage_log)
+
     bar = tqdm(nbs, desc=f"paper ({p.profile})", unit="section", disable=not progress)
+    try:
+        _execute(nbs, bar, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages)
+    finally:
+        if old_env is None:
+            os.environ.pop(STAGE_LOG_ENV, None)
+        else:
+            os.environ[STAGE_LOG_ENV] = old_env
+    stages()
+    stage_log.unlink(missing_ok=True)
+    manifest["total_seconds"] = round(time.perf_counter() - t_all, 1)
+    manifest["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    write_json(out / "MANIFEST.json", manifest)
+    return manifest
+
+
+def _execute(nbs, bar, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages) -> None:
+    """Run the section notebooks in order, recording each in ``manifest``; stop at the first failure."""
+    import papermill as pm
+
     for nb in bar:
         bar.set_postfix_str(nb.stem)
         dst = exe / nb.name
@@ -143,11 +195,8 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
         except Exception as e:  # papermill raises PapermillExecutionError with the cell and the error
             manifest["notebooks"][nb.stem] = {"seconds": round(time.perf_counter() - t0, 1), "status": "failed"}
             manifest["failed"] = _failure(nb, e)
+            stages()
             write_json(out / "MANIFEST.json", manifest)
             raise SectionFailed(manifest["failed"] + f" (executed copy: {os.path.relpath(dst, REPO_ROOT)})") from None
         manifest["notebooks"][nb.stem] = {"seconds": round(time.perf_counter() - t0, 1), "status": "ok",
                                           "executed": os.path.relpath(dst, REPO_ROOT)}
-    manifest["total_seconds"] = round(time.perf_counter() - t_all, 1)
-    manifest["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    write_json(out / "MANIFEST.json", manifest)
-    return manifest

@@ -8,18 +8,36 @@ per-epoch loss curve, validation macro-F1 and the wall time are recorded.
 
 Why it is fast on the faithful path: windows are gathered by index from one contiguous
 feature tensor per batch (no DataLoader, no per-sample Python), evaluation runs under
-``torch.inference_mode`` in large batches. Named faster options, off by default:
+``torch.inference_mode`` in large batches. Named faster options, off by default (each one's
+F1 parity: ``benchmarks/train_throughput.py`` on small data, ``benchmarks/precision_parity.py``
+at a profile's scale):
 
 * ``precision="bf16"``: ``torch.autocast("cpu", torch.bfloat16)`` for the forward pass
   (weights, optimiser and loss stay fp32). Fast where the CPU has avx512_bf16 / AMX.
+* ``precision="bf16_master"``: the forward pass runs on bf16 copies of the fp32 master weights,
+  cast once a step (``torch.func.functional_call``); gradients flow back through the casts to
+  the fp32 weights, which Adam updates. Profile that motivated it (one bf16-autocast Transformer
+  step, batch 512, one thread): autocast's per-op casts were 246 ``aten::copy_`` calls a step,
+  17.6 % of its time.
+* ``dropout_masks="packed"`` (Transformer): :class:`PackedDropout`, the same Bernoulli(1 - p)
+  keep mask drawn from random bits packed four to an int64 (15 bits a decision) instead of one
+  float per element. Same profile: ``aten::bernoulli_`` was 22 % of the step.
+* ``attention="matmul"`` (Transformer, in :mod:`rugbot.models.transformer`): attention as two
+  batched matmuls with the softmax over keys in a key-major layout; at T = 11 PyTorch's CPU
+  softmax over a last dimension of 11 is ~20x slower than over a contiguous leading one.
 * ``center_token_only`` (Transformer): the last encoder layer computes queries, attention and
   feed-forward for the centre token only -- the same function of the weights, fewer FLOPs.
 * one run per core: :func:`rugbot.runs.run_many` with ``workers`` > 1.
+
+``device``: ``auto`` trains on CUDA when torch sees a GPU, else on the CPU. On CUDA the CPU
+tricks are left out (:func:`engine_options`): bf16 becomes CUDA autocast, dropout and attention
+are PyTorch's own (SDPA), which are the fast paths there.
 """
 from __future__ import annotations
 
 import contextlib
 import io
+import math
 import os
 import time
 import warnings
@@ -29,6 +47,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.func import functional_call
 from tqdm.auto import tqdm
 
 from rugbot import metrics
@@ -66,13 +85,153 @@ class TrainConfig:
     lr: float = 1e-3
     epochs: int = 12
     precision: str = "fp32"
+    dropout_masks: str = "torch"
+    attention: str = "sdpa"
+    device: str = "cpu"
     threads: int | None = None
     eval_batch_size: int = 8192
 
     @classmethod
     def from_params(cls, tp) -> "TrainConfig":
         return cls(batch_size=tp.batch_size, lr=tp.lr, epochs=tp.epochs, precision=tp.precision,
+                   dropout_masks=tp.dropout_masks, attention=tp.attention, device=resolve_device(tp.device),
                    threads=tp.threads, eval_batch_size=tp.eval_batch_size)
+
+
+def resolve_device(device: str, cuda_available: bool | None = None) -> str:
+    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is refused."""
+    if device not in ("auto", "cpu", "cuda"):
+        raise ValueError(f"train.device: {device!r} is not one of auto, cpu, cuda")
+    have = torch.cuda.is_available() if cuda_available is None else cuda_available
+    if device == "cuda" and not have:
+        raise ValueError("train.device: cuda, but torch sees no CUDA device (use auto or cpu)")
+    return ("cuda" if have else "cpu") if device == "auto" else device
+
+
+def engine_options(precision: str, dropout_masks: str, attention: str, device: str) -> dict:
+    """The options a run actually uses on ``device``: on CUDA the CPU-only tricks are left out
+    (bf16_master -> CUDA bf16 autocast, torch dropout, SDPA attention)."""
+    if device == "cuda":
+        return {"precision": "fp32" if precision == "fp32" else "bf16", "dropout_masks": "torch",
+                "attention": "sdpa", "device": "cuda"}
+    return {"precision": precision, "dropout_masks": dropout_masks, "attention": attention, "device": device}
+
+
+# ------------------------------------------------------------------------------------------
+# Packed-bit dropout
+# ------------------------------------------------------------------------------------------
+_BF16_ONE = 0x3F80          # bit pattern of 1.0 in bfloat16
+
+
+def packed_keep_mask(shape, p: float, dtype: torch.dtype = torch.float32,
+                     generator: torch.Generator | None = None) -> torch.Tensor:
+    """A Bernoulli(1 - p) keep mask of 0 / 1 in ``dtype``, from random bits packed four to an int64.
+
+    Each decision reads 15 random bits: keep when the 15-bit integer is below round((1-p) 2^15),
+    so the keep rate is (1-p) to within 2^-16 (p = 0.1: 0.899994; torch's float Bernoulli is
+    exact to 2^-24). The int64 draws come from the torch generator, so the mask is deterministic
+    for a seed. 4.3 ns per 64 bits on one core vs ~6 ns per element for ``bernoulli_``.
+    """
+    n = math.prod(shape)
+    bits = torch.randint(-2 ** 63, 2 ** 63 - 1, ((n + 3) // 4,), dtype=torch.int64, generator=generator)
+    k = bits.view(torch.int16)[:n] >> 1               # uniform on [-2^14, 2^14)
+    k -= round((1.0 - p) * 32768) - 16384             # < 0 <=> keep (no overflow in int16)
+    k >>= 15                                          # -1 keep, 0 drop
+    if dtype == torch.bfloat16:
+        k &= _BF16_ONE                                # 1.0 or 0.0 as bf16 bits: no conversion pass
+        return k.view(torch.bfloat16).view(shape)
+    return k.neg_().to(dtype).view(shape)
+
+
+class _PackedDropoutFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, p):
+        m = packed_keep_mask(x.shape, p, x.dtype)
+        ctx.save_for_backward(m)
+        ctx.scale = 1.0 / (1.0 - p)
+        return (x * m).mul_(ctx.scale)
+
+    @staticmethod
+    def backward(ctx, g):
+        (m,) = ctx.saved_tensors
+        return (g * m).mul_(ctx.scale), None
+
+
+class PackedDropout(nn.Module):
+    """``nn.Dropout`` with masks from :func:`packed_keep_mask` (the same distribution, fewer random draws)."""
+
+    def __init__(self, p: float = 0.5):
+        super().__init__()
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"dropout probability must be in [0, 1), got {p}")
+        self.p = p
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        return _PackedDropoutFn.apply(x, self.p)
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}, masks=packed"
+
+
+class _PackedDropoutAddFn(torch.autograd.Function):
+    """x + dropout(f) in one pass forward (addcmul), the mask kept for backward."""
+
+    @staticmethod
+    def forward(ctx, x, f, p):
+        m = packed_keep_mask(f.shape, p, f.dtype)
+        ctx.save_for_backward(m)
+        ctx.scale = 1.0 / (1.0 - p)
+        return torch.addcmul(x, f, m, value=ctx.scale)
+
+    @staticmethod
+    def backward(ctx, g):
+        (m,) = ctx.saved_tensors
+        return g, (g * m).mul_(ctx.scale), None
+
+
+class _PackedReluDropoutFn(torch.autograd.Function):
+    """dropout(relu(h)) = relu(h * m) / (1 - p): only the output is kept, since y > 0 exactly where
+    h > 0 and the mask keeps, so the gradient is g / (1 - p) where y > 0."""
+
+    @staticmethod
+    def forward(ctx, h, p):
+        scale = 1.0 / (1.0 - p)
+        y = (h * packed_keep_mask(h.shape, p, h.dtype)).clamp_min_(0.0).mul_(scale)
+        ctx.save_for_backward(y)
+        ctx.scale = scale
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.threshold_backward(g, y, 0.0).mul_(ctx.scale), None
+
+
+def dropout_add(x: torch.Tensor, f: torch.Tensor, drop: nn.Module) -> torch.Tensor:
+    """``x + drop(f)``; fused when ``drop`` is a training :class:`PackedDropout`, else exactly that."""
+    if isinstance(drop, PackedDropout) and drop.training and drop.p > 0:
+        return _PackedDropoutAddFn.apply(x, f, drop.p)
+    return x + drop(f)
+
+
+def relu_dropout(h: torch.Tensor, drop: nn.Module) -> torch.Tensor:
+    """``drop(relu(h))``; fused when ``drop`` is a training :class:`PackedDropout`, else exactly that."""
+    if isinstance(drop, PackedDropout) and drop.training and drop.p > 0:
+        return _PackedReluDropoutFn.apply(h, drop.p)
+    return drop(F.relu(h))
+
+
+def use_packed_dropout(module: nn.Module) -> int:
+    """Replace every ``nn.Dropout`` inside ``module`` with a :class:`PackedDropout` of the same p (in place)."""
+    n = 0
+    for parent in module.modules():
+        for name, child in list(parent.named_children()):
+            if type(child) is nn.Dropout:
+                setattr(parent, name, PackedDropout(child.p))
+                n += 1
+    return n
 
 
 @dataclass
@@ -83,10 +242,31 @@ class History:
     windows_per_s: float = 0.0
 
 
-def _autocast(precision: str):
+def _autocast(precision: str, device: str = "cpu"):
     if precision == "bf16":
-        return torch.autocast("cpu", dtype=torch.bfloat16)
+        return torch.autocast(device, dtype=torch.bfloat16)
     return contextlib.nullcontext()
+
+
+def _forward_fn(module: nn.Module, precision: str, device: str):
+    """The training forward pass for ``precision``: plain, per-op autocast, or bf16 master weights."""
+    if precision == "bf16_master":
+        # BatchNorm keeps fp32 weights: its running statistics are fp32 buffers updated in place,
+        # and the CPU kernel takes bf16 input with fp32 parameters
+        keep = {f"{n}.{pn}" if n else pn for n, m in module.named_modules()
+                if isinstance(m, nn.modules.batchnorm._BatchNorm) for pn, _ in m.named_parameters(recurse=False)}
+        params = {n: p for n, p in module.named_parameters() if n not in keep}
+
+        def forward(xb):
+            # one cast per weight per step; autograd carries the gradient back to the fp32 master
+            low = {n: p.to(torch.bfloat16) for n, p in params.items()}
+            return functional_call(module, low, (xb.to(torch.bfloat16),), strict=False)
+        return forward
+
+    def forward(xb):
+        with _autocast(precision, device):
+            return module(xb)
+    return forward
 
 
 def set_threads(threads: int | None) -> int:
@@ -100,12 +280,13 @@ def set_threads(threads: int | None) -> int:
 def predict_logits(module: nn.Module, windows: Windows, batch_size: int = 8192, precision: str = "fp32") -> np.ndarray:
     """(n, C) logits of every window, in large batches, gathered by index."""
     module.eval()
-    x = torch.from_numpy(windows.features)
-    idx = torch.from_numpy(windows.index)
+    dev = next(module.parameters()).device
+    x = torch.from_numpy(windows.features).to(dev)
+    idx = torch.from_numpy(windows.index).to(dev)
     out = []
-    with _autocast(precision):
+    with _autocast(precision, dev.type):
         for b in range(0, len(idx), batch_size):
-            out.append(module(x[idx[b:b + batch_size]]).float())
+            out.append(module(x[idx[b:b + batch_size]]).float().cpu())
     return torch.cat(out).numpy() if out else np.zeros((0, N_CLASSES), np.float32)
 
 
@@ -113,13 +294,20 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
         val: tuple[Windows, np.ndarray] | None = None, progress: bool = True, desc: str = "train") -> History:
     """Train ``module`` in place on ``windows`` / ``y`` with weighted cross-entropy (eq. 2)."""
     set_threads(cfg.threads)
-    if cfg.precision == "bf16" and not cpu_has_bf16():
-        warnings.warn("train.precision=bf16 on a CPU without avx512_bf16/AMX: autocast emulates bf16 and may be slower than fp32")
+    opts = engine_options(cfg.precision, cfg.dropout_masks, cfg.attention, cfg.device)
+    dev = torch.device(opts["device"])
+    if opts["precision"] != "fp32" and dev.type == "cpu" and not cpu_has_bf16():
+        warnings.warn(f"train.precision={opts['precision']} on a CPU without avx512_bf16/AMX: bf16 is emulated "
+                      "and may be slower than fp32")
     torch.manual_seed(seed)
-    w = torch.from_numpy(class_weights(y))
-    x = torch.from_numpy(windows.features)          # (n_frames, F), shared, never copied
+    if opts["dropout_masks"] == "packed":
+        use_packed_dropout(module)
+    module.to(dev)
+    w = torch.from_numpy(class_weights(y)).to(dev)
+    x = torch.from_numpy(windows.features).to(dev)  # (n_frames, F), shared, never copied on the CPU
     idx = torch.from_numpy(windows.index)            # (n, W)
     yt = torch.from_numpy(np.array(y, dtype=np.int64))   # a copy: pandas arrays may be read-only
+    forward = _forward_fn(module, opts["precision"], dev.type)
     n = len(idx)
     opt = torch.optim.Adam(module.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed)
@@ -134,9 +322,8 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
         total = torch.zeros(())
         for b in range(0, n, cfg.batch_size):
             rows = perm[b:b + cfg.batch_size]
-            xb, yb = x[idx[rows]], yt[rows]            # (B, W, F), (B,)
-            with _autocast(cfg.precision):
-                logits = module(xb)                     # (B, C)
+            xb, yb = x[idx[rows].to(dev)], yt[rows].to(dev)   # (B, W, F), (B,)
+            logits = forward(xb)                        # (B, C)
             nll = F.cross_entropy(logits.float(), yb, reduction="none")
             loss = (w[yb] * nll).sum() / len(yb)        # eq. 2: (1/N) sum_i w_{y_i} (-log p)
             opt.zero_grad(set_to_none=True)
@@ -191,11 +378,11 @@ class TorchClassifier:
     # weights as bytes (the run store keeps them)
     def state_bytes(self) -> bytes:
         buf = io.BytesIO()
-        torch.save(self.module.state_dict(), buf)
+        torch.save({k: v.detach().cpu() for k, v in self.module.state_dict().items()}, buf)
         return buf.getvalue()
 
     def load_state_bytes(self, blob: bytes, n_features: int) -> "TorchClassifier":
         self.module = self.build(n_features)
-        self.module.load_state_dict(torch.load(io.BytesIO(blob), weights_only=True))
+        self.module.load_state_dict(torch.load(io.BytesIO(blob), weights_only=True, map_location="cpu"))
         self.module.eval()
         return self

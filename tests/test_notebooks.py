@@ -68,6 +68,10 @@ SECTIONS = ("01_taxonomy", "02_tracking", "03_sim", "04_model_comparison", "05_a
 def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
     m = json.loads((quick_paper / "MANIFEST.json").read_text())
     assert m["profile"] == "quick" and list(m["notebooks"]) == list(SECTIONS)
+    # every data stage says whether this run generated it or read it back, and how long it took
+    assert m["data"]["sim"] in ("generated", "cached") and m["data"]["recordings"] in ("generated", "cached")
+    assert set(m["data_seconds"]) == set(m["data"]) and all(v >= 0 for v in m["data_seconds"].values())
+    assert m["machine"]["cpus"] >= 1 and "cpu_flags" in m["machine"]
     assert all(v["status"] == "ok" and v["seconds"] > 0 for v in m["notebooks"].values())
     for name in SECTIONS + ("00_paper",):
         nb = json.loads((quick_paper / "executed" / f"{name}.ipynb").read_text())
@@ -143,3 +147,27 @@ def test_runner_takes_a_relative_or_absolute_profile_path_and_overrides(tmp_out,
     assert m2["notebooks"]["01_taxonomy"]["status"] == "ok" and m2["params_hash"] != m["params_hash"]
     with pytest.raises(Exception, match="overrides: windows.widht: unknown key"):
         runner.run_paper("quick", only="01", progress=False, overrides={"windows.widht": 7})
+
+
+def test_data_stages_are_logged_and_summarised(tmp_path, monkeypatch):
+    from rugbot.cache import STAGE_LOG_ENV, data_stage, stage_summary
+    log = tmp_path / "stages.jsonl"
+    with data_stage("sim"):                       # no log named: only times, writes nothing
+        pass
+    assert not log.exists()
+    monkeypatch.setenv(STAGE_LOG_ENV, str(log))
+    with data_stage("sim") as st:
+        st["generated"] = True
+    with data_stage("sim"):
+        pass
+    with data_stage("recordings"):
+        pass
+    with pytest.raises(RuntimeError):             # a stage that fails is not logged as done
+        with data_stage("vision embeddings") as st:
+            st["generated"] = True
+            raise RuntimeError("decoder died")
+    log.write_text(log.read_text() + "not json\n{\"stage\": \"sim\"}\n")   # malformed lines are skipped
+    status, secs = stage_summary(log)
+    assert status == {"sim": "generated", "recordings": "cached", "vision embeddings": "not run"}
+    assert set(secs) == set(status) and secs["vision embeddings"] == 0
+    assert stage_summary(tmp_path / "missing.jsonl")[0]["sim"] == "not run"

@@ -12,7 +12,7 @@ from rugbot.models.logreg import LogRegClassifier
 from rugbot.models.lstm import LSTMClassifier, LSTMNet
 from rugbot.models.transformer import TransformerClassifier, TransformerNet
 from rugbot.params import MODELS
-from rugbot.train import TrainConfig
+from rugbot.train import TrainConfig, engine_options, resolve_device
 
 REGISTRY = {
     "logreg_frame": lambda h, **kw: LogRegClassifier(window=False, **h, **kw),
@@ -48,7 +48,14 @@ def train_params(name: str, params) -> dict:
     if name not in NEURAL:
         return {}
     t = params.train
-    return {"batch_size": t.batch_size, "lr": t.lr, "epochs": t.epochs, "precision": t.precision}
+    # the options this run really uses on the device it will run on (so a CUDA result never
+    # stands in for a CPU one, and an option with no effect on this model does not split the store)
+    opts = engine_options(t.precision, t.dropout_masks, t.attention, resolve_device(t.device))
+    out = {"batch_size": t.batch_size, "lr": t.lr, "epochs": t.epochs, "precision": opts["precision"],
+           "device": opts["device"]}
+    if name == "transformer":
+        out |= {"dropout_masks": opts["dropout_masks"], "attention": opts["attention"]}
+    return out
 
 
 def build(name: str, hyper: dict, train: dict | None = None, seed: int = 0, progress: bool = True,

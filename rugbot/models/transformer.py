@@ -8,6 +8,13 @@ the centre token (position k), which attends to past and future frames.
 ``center_token_only`` (a named speed option, not the paper's) computes the last layer for the
 centre token only: keys and values still come from every frame, but the centre is the only
 query, so the result is the same function of the same weights with ~1/3 fewer FLOPs.
+
+``attention="matmul"`` (a named speed option): the attention core written as two batched
+matmuls, scores laid out key-major (T_k, B*heads, T_q) so the softmax runs over a leading,
+contiguous dimension. Profile that motivated it (one thread, batch 512, T = 11, 2048 (11, 11)
+score matrices): ``softmax(dim=-1)`` 4.5 ms forward, over the leading dimension 0.23 ms. Its
+attention-probability dropout is ``self.attn_drop`` (an ``nn.Dropout``), so packed-bit masks
+(``rugbot.train.PackedDropout``) reach it too; with SDPA the probabilities use torch's own dropout.
 """
 from __future__ import annotations
 
@@ -17,15 +24,18 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from rugbot.train import TorchClassifier
+from rugbot.train import TorchClassifier, dropout_add, engine_options, relu_dropout
 
 
 class EncoderLayer(nn.Module):
     """Post-norm encoder layer: x = LN1(x + SA(x)); x = LN2(x + FF(x))."""
 
-    def __init__(self, d: int, heads: int, ff: int, dropout: float):
+    def __init__(self, d: int, heads: int, ff: int, dropout: float, attention: str = "sdpa"):
         super().__init__()
-        self.heads, self.p = heads, dropout
+        if attention not in ("sdpa", "matmul"):
+            raise ValueError(f"attention: {attention!r} is not one of sdpa, matmul")
+        self.heads, self.p, self.attention = heads, dropout, attention
+        self.attn_drop = nn.Dropout(dropout)  # the matmul path's dropout on attention probabilities
         self.qkv = nn.Linear(d, 3 * d)       # packed in-projection, like nn.MultiheadAttention
         self.proj = nn.Linear(d, d)
         self.ff1, self.ff2 = nn.Linear(d, ff), nn.Linear(ff, d)
@@ -34,19 +44,43 @@ class EncoderLayer(nn.Module):
 
     def forward(self, x: torch.Tensor, center: int | None = None) -> torch.Tensor:
         B, T, d = x.shape                                         # (B, T, d)
-        h = self.heads
-        if center is None:
-            q, k, v = self.qkv(x).split(d, dim=2)                 # 3 x (B, T, d)
-        else:                                                     # centre query only
-            q = F.linear(x[:, center:center + 1], self.qkv.weight[:d], self.qkv.bias[:d])  # (B, 1, d)
-            k, v = F.linear(x, self.qkv.weight[d:], self.qkv.bias[d:]).split(d, dim=2)     # 2 x (B, T, d)
-            x = x[:, center:center + 1]                           # (B, 1, d)
-        q, k, v = (t.reshape(B, -1, h, d // h).transpose(1, 2) for t in (q, k, v))  # (B, h, T|1, d/h)
-        a = F.scaled_dot_product_attention(q, k, v, dropout_p=self.p if self.training else 0.0)
-        a = a.transpose(1, 2).reshape(B, -1, d)                   # (B, T|1, d)
-        x = self.ln1(x + self.drop(self.proj(a)))
-        x = self.ln2(x + self.drop(self.ff2(self.drop(F.relu(self.ff1(x))))))
+        if self.attention == "matmul":
+            a = self._matmul_attention(x, center)                 # (B, T|1, d)
+            if center is not None:
+                x = x[:, center:center + 1]
+        else:
+            h = self.heads
+            if center is None:
+                q, k, v = self.qkv(x).split(d, dim=2)             # 3 x (B, T, d)
+            else:                                                 # centre query only
+                q = F.linear(x[:, center:center + 1], self.qkv.weight[:d], self.qkv.bias[:d])  # (B, 1, d)
+                k, v = F.linear(x, self.qkv.weight[d:], self.qkv.bias[d:]).split(d, dim=2)     # 2 x (B, T, d)
+                x = x[:, center:center + 1]                       # (B, 1, d)
+            q, k, v = (t.reshape(B, -1, h, d // h).transpose(1, 2) for t in (q, k, v))  # (B, h, T|1, d/h)
+            a = F.scaled_dot_product_attention(q, k, v, dropout_p=self.p if self.training else 0.0)
+            a = a.transpose(1, 2).reshape(B, -1, d)               # (B, T|1, d)
+        x = self.ln1(dropout_add(x, self.proj(a), self.drop))    # LN1(x + drop(proj(a)))
+        x = self.ln2(dropout_add(x, self.ff2(relu_dropout(self.ff1(x), self.drop)), self.drop))
         return x
+
+    def _matmul_attention(self, x: torch.Tensor, center: int | None) -> torch.Tensor:
+        """softmax(q k^T / sqrt(d_h)) v with dropout on the probabilities (SDPA's math path), the
+        heads split by one permuted copy of the packed projection and the scores laid out key-major."""
+        B, T, d = x.shape
+        h, dh = self.heads, d // self.heads
+        W, b = self.qkv.weight, self.qkv.bias
+        if center is None:
+            q, k, v = self.qkv(x).view(B, T, 3, h, dh).permute(2, 0, 3, 1, 4).reshape(3, B * h, T, dh).unbind(0)
+        else:                                                     # centre query only
+            q = F.linear(x[:, center:center + 1], W[:d], b[:d]).view(B, 1, h, dh).transpose(1, 2).reshape(B * h, 1, dh)
+            k, v = F.linear(x, W[d:], b[d:]).view(B, T, 2, h, dh).permute(2, 0, 3, 1, 4).reshape(2, B * h, T, dh).unbind(0)
+        Tq = q.shape[1]
+        s = torch.bmm(k, q.transpose(1, 2)).mul_(1.0 / math.sqrt(dh))   # (BH, Tk, Tq)
+        s = s.transpose(0, 1).contiguous()                          # (Tk, BH, Tq): keys leading
+        p = torch.softmax(s, dim=0, dtype=torch.float32).to(q.dtype)
+        p = self.attn_drop(p)
+        a = torch.bmm(p.permute(1, 2, 0), v)                        # (BH, Tq, dh)
+        return a.view(B, h, Tq, dh).transpose(1, 2).reshape(B, Tq, d)
 
 
 def sinusoidal(T: int, d: int) -> torch.Tensor:
@@ -62,17 +96,17 @@ def sinusoidal(T: int, d: int) -> torch.Tensor:
 class TransformerNet(nn.Module):
     def __init__(self, n_features: int, width: int, n_classes: int = 7, d_model: int = 128, layers: int = 2,
                  heads: int = 4, ff: int = 256, dropout: float = 0.1, positional: str = "sinusoidal",
-                 center_token_only: bool = False):
+                 center_token_only: bool = False, attention: str = "sdpa"):
         super().__init__()
         self.k, self.center_token_only = width // 2, center_token_only
         self.embed = nn.Linear(n_features, d_model)
         self.register_buffer("pos", sinusoidal(width, d_model) if positional == "sinusoidal" else torch.zeros(width, d_model))
         self.drop = nn.Dropout(dropout)
-        self.layers = nn.ModuleList(EncoderLayer(d_model, heads, ff, dropout) for _ in range(layers))
+        self.layers = nn.ModuleList(EncoderLayer(d_model, heads, ff, dropout, attention) for _ in range(layers))
         self.head = nn.Linear(d_model, n_classes)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:          # x: (B, W, F)
-        x = self.drop(self.embed(x) + self.pos)                   # (B, W, d)
+        x = self.drop(self.embed(x) + self.pos.to(x.dtype))       # (B, W, d); bf16 under bf16_master
         for i, layer in enumerate(self.layers):
             last = i == len(self.layers) - 1
             x = layer(x, center=self.k if (last and self.center_token_only) else None)
@@ -88,5 +122,7 @@ class TransformerClassifier(TorchClassifier):
         self.dropout, self.positional, self.center_token_only = dropout, positional, center_token_only
 
     def build(self, n_features: int) -> nn.Module:
+        attention = engine_options(self.train.precision, self.train.dropout_masks, self.train.attention,
+                                   self.train.device)["attention"]
         return TransformerNet(n_features, self.width, 7, self.d_model, self.layers, self.heads, self.ff,
-                              self.dropout, self.positional, self.center_token_only)
+                              self.dropout, self.positional, self.center_token_only, attention)

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir
+from rugbot.cache import atomic_path, cache_dir, data_stage
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.params import Params, stable_hash
 from rugbot.recordings.labels import LabelError, frame_labels, read_boundaries
@@ -183,15 +183,27 @@ def clips(params: Params, progress: bool = True) -> pd.DataFrame:
     Renders (surrogate) and tracks what is not cached yet, ``recordings.surrogate.workers`` /
     ``tracking.workers`` processes at a time.
     """
-    from tqdm.auto import tqdm
-
     p = params
     jobs = _jobs(p)
     pj = p.model_dump(mode="json")
     workers = p.recordings.surrogate.workers if p.recordings.clips_dir is None else p.tracking.workers
+    with data_stage("recordings") as stage:
+        todo = [j for j in jobs if not _cached(j, p)]
+        stage["generated"] = bool(todo)
+        recs = _clip_records(jobs, todo, pj, workers, progress)
+    df = pd.DataFrame(recs, columns=list(CLIP_COLUMNS)).sort_values("clip").reset_index(drop=True)
+    for r in df.itertuples():
+        if r.excluded:
+            log.warning("excluded %s: %s", r.clip, r.reason)
+    return df
+
+
+def _clip_records(jobs: list[dict], todo: list[dict], pj: dict, workers: int, progress: bool) -> list:
+    """Read back the cached clips and render / track the rest (in ``workers`` processes)."""
+    from tqdm.auto import tqdm
+
     recs = []
     bar = tqdm(total=len(jobs), desc=f"clips ({jobs[0]['source'] if jobs else 'none'})", disable=not progress, leave=False)
-    todo = [j for j in jobs if not _cached(j, p)]
     for j in jobs:  # cached clips: just read back, no worker processes
         if j not in todo:
             recs.append(_process(j, pj))
@@ -207,11 +219,7 @@ def clips(params: Params, progress: bool = True) -> pd.DataFrame:
             recs.append(_process(j, pj))
             bar.update()
     bar.close()
-    df = pd.DataFrame(recs, columns=list(CLIP_COLUMNS)).sort_values("clip").reset_index(drop=True)
-    for r in df.itertuples():
-        if r.excluded:
-            log.warning("excluded %s: %s", r.clip, r.reason)
-    return df
+    return recs
 
 
 # ---------------------------------------------------------------------------------------------
@@ -252,8 +260,15 @@ def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
                        "orient": p.tracking.orientation_from_aruco,
                        "clips": [[r.clip, r.source, r.split, Path(r.track).name, file_hash(r.labels)] for r in use.itertuples()]})
     path = cache_dir("real") / f"frames-{key}.parquet"
-    if path.exists():
-        return pd.read_parquet(path)
+    with data_stage("recordings") as stage:
+        if path.exists():
+            return pd.read_parquet(path)
+        stage["generated"] = True
+        return _build_frame_table(p, use, cl, path)
+
+
+def _build_frame_table(p: Params, use: pd.DataFrame, cl: pd.DataFrame, path: Path) -> pd.DataFrame:
+    """Features and labels of every usable clip, validated and cached at ``path``."""
     warp = Warp(p.warp)
     parts = []
     for r in use.itertuples():

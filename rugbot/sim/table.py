@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir, write_json
+from rugbot.cache import atomic_path, cache_dir, data_stage
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.knot import KNOT, ChoreographyError
 from rugbot.params import Params, stable_hash
@@ -144,17 +144,19 @@ def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.Da
 def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
     """The cached synthetic frame table (domain = source = "sim", split = "train")."""
     table_path, report_path = paths(params)
-    if table_path.exists() and report_path.exists():
-        return pd.read_parquet(table_path)
-    t0 = time.perf_counter()
-    df, report = generate(params, progress=progress)
-    wall = time.perf_counter() - t0
-    with atomic_path(report_path) as tmp:      # the report first: a table is never cached without one
-        Path(tmp).write_text(json.dumps({"wall_s": wall, "workers": params.sim.workers,
-                                         "rows": report.to_dict(orient="records")}, indent=1) + "\n")
-    with atomic_path(table_path) as tmp:
-        df.to_parquet(tmp, index=False)
-    return df
+    with data_stage("sim") as stage:
+        if table_path.exists() and report_path.exists():
+            return pd.read_parquet(table_path)
+        stage["generated"] = True
+        t0 = time.perf_counter()
+        df, report = generate(params, progress=progress)
+        wall = time.perf_counter() - t0
+        with atomic_path(report_path) as tmp:      # the report first: a table is never cached without one
+            Path(tmp).write_text(json.dumps({"wall_s": wall, "workers": params.sim.workers,
+                                             "rows": report.to_dict(orient="records")}, indent=1) + "\n")
+        with atomic_path(table_path) as tmp:
+            df.to_parquet(tmp, index=False)
+        return df
 
 
 def validation_report(params: Params, progress: bool = True) -> pd.DataFrame:

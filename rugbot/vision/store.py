@@ -8,13 +8,14 @@ file and never builds or runs the encoder.
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir
+from rugbot.cache import atomic_path, cache_dir, data_stage
 from rugbot.params import stable_hash
 from rugbot.vision.frames import DecodeReport, frame_identities, iter_frames
 
@@ -37,11 +38,18 @@ def cached_features(name: str, key, frames: pd.DataFrame, make_encoder: Callable
     """
     h = stable_hash({"name": name, "key": key, "frames": frame_identities(frames)})
     path = cache_dir("embeddings") / f"{name}-{h}.npz"
-    if path.exists():
-        with np.load(path, allow_pickle=False) as z:
-            rep = json.loads(str(z["report"]))
-            return Features(z["X"], z["ok"], DecodeReport(rep["requested"], rep["skipped"]), True, str(path))
+    with data_stage("vision embeddings") as stage:
+        if path.exists():
+            with np.load(path, allow_pickle=False) as z:
+                rep = json.loads(str(z["report"]))
+                return Features(z["X"], z["ok"], DecodeReport(rep["requested"], rep["skipped"]), True, str(path))
+        stage["generated"] = True
+        return _encode_all(frames, make_encoder, path, name, batch_size, progress, desc)
 
+
+def _encode_all(frames: pd.DataFrame, make_encoder: Callable[[], Callable], path: Path, name: str,
+                batch_size: int, progress: bool, desc: str | None) -> Features:
+    """Run the encoder over every frame and cache the result at ``path``."""
     from tqdm.auto import tqdm
 
     encode = make_encoder()

@@ -1,0 +1,199 @@
+"""The training engine's named speed options (issue 12): each computes the faithful path's
+function on fixed weights with dropout off, its gradients are right, packed dropout masks keep
+the right fraction and repeat for a seed, and the device is chosen and keyed as documented."""
+import numpy as np
+import pytest
+import torch
+
+from rugbot import metrics, models, runs, toy
+from rugbot.models.conv1d import Conv1DNet
+from rugbot.models.lstm import LSTMNet
+from rugbot.models.transformer import TransformerNet
+from rugbot.params import load
+from rugbot.train import (PackedDropout, TrainConfig, _forward_fn, _PackedDropoutAddFn, _PackedDropoutFn,
+                          _PackedReluDropoutFn, dropout_add, engine_options, fit, packed_keep_mask, relu_dropout,
+                          resolve_device, use_packed_dropout)
+from rugbot.windows import from_frame_table
+
+
+# ------------------------------------------------------------------------------------------
+# Packed-bit masks
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("p", [0.1, 0.5, 0.9])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_packed_masks_keep_one_minus_p_and_hold_only_zero_and_one(p, dtype):
+    torch.manual_seed(0)
+    m = packed_keep_mask((1000, 1001), p, dtype)
+    assert m.shape == (1000, 1001) and m.dtype == dtype
+    assert set(torch.unique(m).tolist()) == {0.0, 1.0}
+    rate = m.float().mean().item()
+    assert abs(rate - (1 - p)) < 4 * np.sqrt(p * (1 - p) / m.numel()) + 2 ** -15   # binomial 4 sigma + resolution
+
+
+def test_packed_masks_repeat_for_a_seed_and_differ_between_seeds():
+    def draw(seed):
+        torch.manual_seed(seed)
+        return packed_keep_mask((513, 7), 0.1, torch.bfloat16), packed_keep_mask((9,), 0.1)
+    (a0, b0), (a0b, b0b), (a1, _) = draw(0), draw(0), draw(1)
+    assert torch.equal(a0, a0b) and torch.equal(b0, b0b) and not torch.equal(a0, a1)
+
+
+def test_packed_masks_are_independent_of_position():
+    """No lane of the packed int64 (four decisions) is biased or tied to its neighbours."""
+    torch.manual_seed(3)
+    m = packed_keep_mask((400_000,), 0.5).view(-1, 4)
+    assert torch.allclose(m.mean(0), torch.full((4,), 0.5), atol=0.005)
+    both = (m[:, 0] * m[:, 1]).mean().item()
+    assert abs(both - 0.25) < 0.005
+
+
+def _seeded(fn, *args):
+    def f(*xs):
+        torch.manual_seed(7)                    # the same mask on every call gradcheck makes
+        return fn.apply(*xs, *args)
+    return f
+
+
+def test_packed_dropout_functions_have_the_right_gradients():
+    x = torch.randn(6, 5, dtype=torch.float64, requires_grad=True)
+    f = torch.randn(6, 5, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(_seeded(_PackedDropoutFn, 0.3), (x,))
+    assert torch.autograd.gradcheck(_seeded(_PackedDropoutAddFn, 0.3), (x, f))
+    h = (torch.randn(6, 5, dtype=torch.float64) + 0.05 * torch.sign(torch.randn(6, 5))).requires_grad_()
+    h.data[h.data.abs() < 0.02] = 0.5          # away from the kink at 0
+    assert torch.autograd.gradcheck(_seeded(_PackedReluDropoutFn, 0.3), (h,))
+
+
+def test_fused_dropouts_equal_their_unfused_meaning():
+    """dropout_add / relu_dropout with a packed mask equal x + m f / (1-p) and relu(h) m / (1-p)
+    for the very mask drawn; with torch's Dropout or in eval they are exactly x + drop(f)."""
+    x, f = torch.randn(64, 11, 16), torch.randn(64, 11, 16)
+    drop = PackedDropout(0.25).train()
+    torch.manual_seed(5)
+    got = dropout_add(x, f, drop)
+    torch.manual_seed(5)
+    m = packed_keep_mask(f.shape, 0.25)
+    assert torch.allclose(got, x + f * m / 0.75, atol=1e-6)
+    torch.manual_seed(5)
+    got = relu_dropout(f, drop)
+    assert torch.allclose(got, torch.relu(f) * m / 0.75, atol=1e-6)
+    drop.eval()
+    assert torch.equal(dropout_add(x, f, drop), x + f) and torch.equal(relu_dropout(f, drop), torch.relu(f))
+    plain = torch.nn.Dropout(0.25).eval()
+    assert torch.equal(dropout_add(x, f, plain), x + f)
+
+
+def test_use_packed_dropout_swaps_every_dropout_and_keeps_p():
+    net = TransformerNet(13, 11, dropout=0.2, attention="matmul")
+    n_before = sum(type(m) is torch.nn.Dropout for m in net.modules())
+    assert use_packed_dropout(net) == n_before > 0
+    assert not any(type(m) is torch.nn.Dropout for m in net.modules())
+    assert {m.p for m in net.modules() if isinstance(m, PackedDropout)} == {0.2}
+    with pytest.raises(ValueError, match="dropout probability"):
+        PackedDropout(1.0)
+
+
+# ------------------------------------------------------------------------------------------
+# The same function on fixed weights, dropout off
+# ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("center", [False, True])
+def test_matmul_attention_is_the_sdpa_function(center):
+    torch.manual_seed(0)
+    ref = TransformerNet(13, 11, center_token_only=center).eval()
+    ours = TransformerNet(13, 11, center_token_only=center, attention="matmul").eval()
+    ours.load_state_dict(ref.state_dict())
+    x = torch.randn(40, 11, 13)
+    with torch.no_grad():
+        assert torch.allclose(ours(x), ref(x), atol=1e-5)
+    # and so are its gradients (dropout off: p = 0)
+    a, b = TransformerNet(13, 11, dropout=0.0), TransformerNet(13, 11, dropout=0.0, attention="matmul")
+    b.load_state_dict(a.state_dict())
+    a(x).square().sum().backward()
+    b(x).square().sum().backward()
+    for (n, pa), pb in zip(a.named_parameters(), b.parameters()):
+        assert torch.allclose(pa.grad, pb.grad, atol=1e-4, rtol=1e-4), n
+
+
+@pytest.mark.parametrize("net", [lambda: TransformerNet(13, 11, center_token_only=True, attention="matmul"),
+                                 lambda: LSTMNet(13), lambda: Conv1DNet(13)], ids=["transformer", "lstm", "conv1d"])
+def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
+    torch.manual_seed(0)
+    m = net().eval()
+    x = torch.randn(64, 11, 13)
+    with torch.no_grad():
+        ref = m(x)
+        low = _forward_fn(m, "bf16_master", "cpu")(x).float()
+        auto = _forward_fn(m, "bf16", "cpu")(x).float()
+    scale = ref.abs().max().item()
+    assert (low - ref).abs().max().item() < 0.05 * scale      # bf16 has an 8-bit mantissa
+    assert (low - auto).abs().max().item() < 0.05 * scale
+    # gradients reach the fp32 master weights, and only them
+    m.train()
+    _forward_fn(m, "bf16_master", "cpu")(x).float().sum().backward()
+    for n, p in m.named_parameters():
+        assert p.dtype == torch.float32 and p.grad is not None and p.grad.dtype == torch.float32, n
+
+
+# ------------------------------------------------------------------------------------------
+# Training with the options
+# ------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def problem():
+    df = toy.frame_table(n_sim=10, n_real=(2, 1, 3), frames=200, noise=0.6, seed=3)
+    w, y = from_frame_table(df, 11), df["label"].to_numpy()
+    tr, te = (df["split"] == "train").to_numpy(), (df["split"] == "test").to_numpy()
+    return w.subset(tr), y[tr], w.subset(te), y[te]
+
+
+def test_the_fast_path_learns_and_is_deterministic(problem):
+    xtr, ytr, xte, yte = problem
+    cfg = TrainConfig(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks="packed",
+                      attention="matmul", threads=1)
+
+    def train(seed):
+        torch.manual_seed(seed)
+        net = TransformerNet(13, 11, center_token_only=True, attention="matmul")
+        h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
+        return net, h
+
+    (n0, h0), (n0b, h0b), (_, h1) = train(0), train(0), train(1)
+    assert h0.loss == h0b.loss and h0.loss != h1.loss
+    assert all(torch.equal(a, b) for a, b in zip(n0.parameters(), n0b.parameters()))
+    from rugbot.train import predict_logits
+    assert metrics.macro_f1(yte, predict_logits(n0, xte).argmax(1)) > 0.6
+
+
+# ------------------------------------------------------------------------------------------
+# The device
+# ------------------------------------------------------------------------------------------
+def test_device_selection():
+    assert resolve_device("auto", cuda_available=False) == "cpu"
+    assert resolve_device("auto", cuda_available=True) == "cuda"
+    assert resolve_device("cpu", cuda_available=True) == "cpu"
+    assert resolve_device("cuda", cuda_available=True) == "cuda"
+    with pytest.raises(ValueError, match="no CUDA device"):
+        resolve_device("cuda", cuda_available=False)
+    with pytest.raises(ValueError, match="not one of"):
+        resolve_device("tpu")
+
+
+def test_on_cuda_the_cpu_tricks_are_left_out():
+    assert engine_options("bf16_master", "packed", "matmul", "cuda") == {
+        "precision": "bf16", "dropout_masks": "torch", "attention": "sdpa", "device": "cuda"}
+    assert engine_options("fp32", "packed", "matmul", "cuda")["precision"] == "fp32"
+    assert engine_options("bf16_master", "packed", "matmul", "cpu") == {
+        "precision": "bf16_master", "dropout_masks": "packed", "attention": "matmul", "device": "cpu"}
+
+
+def test_runs_are_keyed_by_the_device_and_the_options_a_model_uses():
+    p = load("quick")
+    df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)
+    t = models.train_params("transformer", p)
+    assert t["device"] == resolve_device("auto") and {"dropout_masks", "attention"} <= set(t)
+    assert "dropout_masks" not in models.train_params("lstm", p)     # no dropout there: no split store
+    assert models.train_params("logreg_window", p) == {}
+    fast = p.model_copy(update={"train": p.train.model_copy(update={"dropout_masks": "packed"})})
+    assert runs.make_spec(p, df, "transformer").key != runs.make_spec(fast, df, "transformer").key
+    assert runs.make_spec(p, df, "lstm").key == runs.make_spec(fast, df, "lstm").key
+    cuda = p.model_copy(update={"train": p.train.model_copy(update={"device": "cpu"})})
+    assert models.train_params("transformer", cuda)["device"] == "cpu"
