@@ -15,11 +15,11 @@ export PYOPENGL_PLATFORM ?= osmesa
 setup: $(STAMP) osmesa
 
 # The virtual environment, rebuilt only when the lock or the package metadata changes.
-$(STAMP): environment.lock pyproject.toml
+$(STAMP): environment.lock pyproject.toml Makefile
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r environment.lock
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
-	$(PY) -m ipykernel install --sys-prefix --name python3 >/dev/null
+	$(PY) -c "from rugbot.runner import install_kernel; install_kernel()"
 	@touch $(STAMP)
 
 # MuJoCo renders headless through OSMesa; install Debian's libosmesa6 only when it is missing.
@@ -29,12 +29,16 @@ osmesa:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libosmesa6 >/dev/null; }
 
+# --log-output: the master's progress lines (each section's start and end, each finished run,
+# each epoch) in the terminal; --no-progress-bar: those lines replace papermill's cell counter.
+PAPERMILL := $(VENV)/bin/papermill --log-output --no-progress-bar
+
 paper: setup
-	$(VENV)/bin/papermill notebooks/00_paper.ipynb notebooks/executed/00_paper.ipynb -p profile paper
+	$(PAPERMILL) notebooks/00_paper.ipynb notebooks/executed/00_paper.ipynb -p profile paper
 
 quick: setup
 	@mkdir -p out/quick/executed
-	$(VENV)/bin/papermill notebooks/00_paper.ipynb out/quick/executed/00_paper.ipynb -p profile quick
+	$(PAPERMILL) notebooks/00_paper.ipynb out/quick/executed/00_paper.ipynb -p profile quick
 
 test: setup
 	$(PY) -m pytest -q tests

@@ -102,6 +102,7 @@ experiments:                # §2.6-2.8
   dask_address: null
   dask_timeout_s: 10
   workers: 2
+  whole_grid_first: true    # notebook 04 trains all sections' runs in one pool (no idle core between sections)
 
 vision:                     # §2.5
   siglip_dir: weights/siglip-base-patch16-224

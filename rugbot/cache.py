@@ -50,6 +50,18 @@ def out_dir(profile=None) -> Path:
     return d
 
 
+def rel(path: str | Path) -> str:
+    """``path`` relative to the repository (``figures``, ``../../tmp/x``): what outputs print,
+    so no machine's absolute path ends up in a committed notebook or manifest."""
+    p = Path(path)
+    if not p.is_absolute():
+        return str(p)
+    try:
+        return str(p.resolve().relative_to(REPO_ROOT.resolve()))
+    except ValueError:
+        return os.path.relpath(p.resolve(), REPO_ROOT.resolve())
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path):
     """Yield a temporary path beside ``path``; on success rename it into place, else delete it.

@@ -2,6 +2,7 @@
 
     rugbot params check FILE                      exit 0 when valid, 2 with a one-line reason
     rugbot track VIDEO --calib FILE --out OUT.parquet [--params FILE]
+    rugbot status [OUTPUT_DIR]                    are figures/ (or OUTPUT_DIR) current for this code? exit 0 yes, 1 no
 """
 from __future__ import annotations
 
@@ -34,6 +35,14 @@ def _track(args) -> int:
     return 0
 
 
+def _status(args) -> int:
+    from rugbot import runner
+
+    current, message = runner.status(args.out)
+    print(message)
+    return 0 if current else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="rugbot", description=__doc__.split("\n")[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -50,6 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--out", required=True, help="output Parquet of per-frame hook positions and features")
     tr.add_argument("--params", default="paper", help="params file or profile for the tracker settings (default: paper)")
     tr.set_defaults(func=_track)
+
+    st = sub.add_parser("status", help="are the outputs current for the checked-out code and params?")
+    st.add_argument("out", nargs="?", default="figures", help="output folder with a MANIFEST.json (default: figures)")
+    st.set_defaults(func=_status)
 
     args = ap.parse_args(argv)
     return args.func(args)

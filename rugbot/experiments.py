@@ -13,7 +13,7 @@ import pandas as pd
 
 from rugbot import metrics, paper
 from rugbot.features import ABLATION_LABELS, FEATURE_NAMES, REAL_ZERO_MASK, ablation_mask
-from rugbot.models import LABELS as MODEL_LABELS
+from rugbot.models import label as model_label
 from rugbot.runs import RunResult
 from rugbot.taxonomy import ABBREVS, NAMES
 
@@ -74,7 +74,7 @@ def real_only_models(results: dict[tuple, RunResult], mixed: dict[tuple, RunResu
     rows = []
     for (m,), r in results.items():
         lo, hi = _ci(r, n_boot)
-        row = {"Model": MODEL_LABELS[m], "model": m, "Train windows": r.train_windows, "Real-only F1": r.macro_f1,
+        row = {"Model": model_label(m, r.spec["width"]), "model": m, "Train windows": r.train_windows, "Real-only F1": r.macro_f1,
                "95% CI low": lo, "95% CI high": hi, "Real-only F1 (paper)": paper.REAL_ONLY_BY_MODEL.get(m, np.nan)}
         if mixed and (m,) in mixed:
             row["Mixed F1"] = mixed[(m,)].macro_f1
@@ -117,7 +117,7 @@ def confusion_summary(r: RunResult) -> tuple[np.ndarray, pd.DataFrame, pd.DataFr
     return cm, pc, off
 
 
-def fig6_confusion(r: RunResult, title: str = "Transformer, mixed training, real test (surrogate)"):
+def fig6_confusion(r: RunResult, title: str | None = None, real: str = "real"):
     """Figure 6: the row-normalised confusion matrix, with per-class F1 and recall beside it."""
     import matplotlib.pyplot as plt
     import seaborn as sns
@@ -143,7 +143,7 @@ def fig6_confusion(r: RunResult, title: str = "Transformer, mixed training, real
     bx.set_title("Per-class F1 and recall\nlargest confusions: " +
                  ", ".join(f"{t}→{p} {v:.1%}" for t, p, v in top[["true", "predicted", "fraction of true row"]].itertuples(index=False)),
                  fontsize=10)
-    fig.suptitle(f"Figure 6 · {title}", fontsize=11)
+    fig.suptitle(f"Figure 6 · {title or f'Transformer, mixed training, {real} test'}", fontsize=11)
     fig.tight_layout()
     return fig
 

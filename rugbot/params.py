@@ -292,6 +292,9 @@ class ExperimentParams(_Section):
     dask_address: str | None = Field(None, description="scheduler address of an existing Dask cluster")
     dask_timeout_s: float = Field(10, gt=0, le=600, description="give up on a Dask scheduler that does not answer within this")
     workers: int = Field(2, ge=1, le=256, description="local executor: independent runs in parallel")
+    whole_grid_first: bool = Field(
+        True, description="notebook 04 trains every section's runs in one pool, longest first, so no core idles "
+                          "at the end of a section while another section's runs wait (05-08 then read the run store)")
 
 
 class VisionParams(_Section):

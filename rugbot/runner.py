@@ -5,6 +5,8 @@ through it. A failing section stops the run with the notebook and the cell named
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import platform
 import subprocess
@@ -14,6 +16,7 @@ from importlib import metadata
 from pathlib import Path
 
 from rugbot import params as params_mod
+from rugbot.progress import PROGRESS_ENV, Tail
 from rugbot.cache import STAGE_LOG_ENV, out_dir as default_out_dir, stage_summary, write_json
 from rugbot.params import REPO_ROOT
 
@@ -50,6 +53,72 @@ def git_commit() -> str:
         return "unknown"
 
 
+# What the outputs are a product of: the package, the source notebooks and the params files.
+CODE_GLOBS = ("rugbot/**/*.py", "notebooks/[0-9][0-9]_*.ipynb", "params/*.yaml")
+
+
+def code_files(root: Path = REPO_ROOT) -> dict[str, str]:
+    """``{repo-relative path: sha256[:16]}`` of every file the outputs are a product of."""
+    out = {}
+    for pattern in CODE_GLOBS:
+        for f in sorted(root.glob(pattern)):
+            if f.is_file() and "__pycache__" not in f.parts:
+                out[f.relative_to(root).as_posix()] = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
+    return dict(sorted(out.items()))
+
+
+def code_hash(files: dict[str, str]) -> str:
+    """One hash of :func:`code_files` (paths and contents)."""
+    return hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def status(out: str | Path = "figures", root: Path = REPO_ROOT) -> tuple[bool | None, str]:
+    """Whether the outputs in ``out`` are current for the code checked out at ``root``.
+
+    Returns ``(current, message)``: True when every file of :func:`code_files` is the one the
+    run's ``MANIFEST.json`` recorded, False naming the files that changed (edited, added or
+    removed) since, None when there is no readable manifest.
+    """
+    out = Path(out)
+    out = out if out.is_absolute() else root / out
+    where = os.path.relpath(out, root)
+    try:
+        m = json.loads((out / "MANIFEST.json").read_text())
+    except (OSError, ValueError) as e:
+        return None, f"{where}: no readable MANIFEST.json ({type(e).__name__}); no run has written these outputs"
+    made = f"commit {str(m.get('git_commit', 'unknown'))[:12]}, {m.get('finished', 'unfinished')}"
+    recorded = m.get("code_files")
+    now = code_files(root)
+    if isinstance(recorded, dict):
+        changed = sorted(f for f in set(now) | set(recorded) if now.get(f) != recorded.get(f))
+    else:                                  # an older manifest: ask git what changed since its commit
+        changed = _git_changed(str(m.get("git_commit", "")).removesuffix("-dirty"), root)
+        if changed is None:
+            return False, f"{where}: made by {made}, which recorded no code hashes; treat it as stale"
+    if m.get("failed"):
+        return False, f"{where}: the run that made it failed ({m['failed']})"
+    if "total_seconds" not in m:
+        return False, f"{where}: incomplete -- the run that made it ({made}) stopped after {len(m.get('notebooks', {}))} section(s)"
+    if not changed:
+        return True, f"{where}: current -- made by {made} from the code and params checked out now (code hash {code_hash(now)})"
+    shown = ", ".join(changed[:8]) + (f" and {len(changed) - 8} more" if len(changed) > 8 else "")
+    return False, f"{where}: stale -- {len(changed)} file(s) changed since it was made ({made}): {shown}"
+
+
+def _git_changed(commit: str, root: Path) -> list[str] | None:
+    """Files of :data:`CODE_GLOBS` that differ between ``commit`` and the working tree (None without git)."""
+    if not commit or commit == "unknown":
+        return None
+    try:
+        r = subprocess.run(["git", "diff", "--name-only", commit, "--", "rugbot", "notebooks", "params"],
+                           cwd=root, capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    from fnmatch import fnmatch
+    pats = [g.replace("**/", "") for g in CODE_GLOBS]      # fnmatch's * crosses folders
+    return sorted(f for f in r.stdout.split() if any(fnmatch(f, g) for g in pats))
+
+
 def package_versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
     for name in RECORDED_PACKAGES:
@@ -58,6 +127,29 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[name] = "not installed"
     return out
+
+
+KERNEL_QUIET = "--IPKernelApp.log_level=ERROR"
+
+
+def install_kernel(prefix: str | None = None) -> Path:
+    """Install this environment's ``python3`` Jupyter kernel (``make setup`` does), quiet.
+
+    The kernel logs "Kernel is running over TCP without encryption" at WARNING level every time
+    it starts -- nine times a paper run, into the terminal and the master notebook. The
+    kernelspec starts it at log level ERROR instead; warnings from the code in a cell are
+    Python warnings, shown in the notebook as before.
+    """
+    import sys
+
+    from ipykernel.kernelspec import install
+
+    d = Path(install(prefix=prefix or sys.prefix, kernel_name="python3"))
+    spec = json.loads((d / "kernel.json").read_text())
+    if KERNEL_QUIET not in spec["argv"]:
+        spec["argv"].insert(spec["argv"].index("-f"), KERNEL_QUIET)
+    (d / "kernel.json").write_text(json.dumps(spec, indent=1) + "\n")
+    return d
 
 
 def machine() -> dict:
@@ -130,10 +222,10 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     to some sections (:func:`parse_only`); ``notebooks_dir`` is where the section notebooks are.
     Returns the manifest, whose ``data`` field says for each data stage (sim, recordings, vision
     embeddings) whether this run generated it or read it from the cache, and ``data_seconds``
-    how long that took. Raises :class:`SectionFailed` naming notebook and cell.
+    how long that took, and ``code_files`` / ``code_hash`` what it is a product of (see
+    :func:`status`). Prints a line as each section starts and ends. Raises
+    :class:`SectionFailed` naming notebook and cell.
     """
-    from tqdm.auto import tqdm
-
     profile = resolve_profile(profile)
     overrides = dict(overrides or {})
     only = parse_only(only)
@@ -155,24 +247,33 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
         "output_dir": os.path.relpath(out, REPO_ROOT),
         "notebooks": {},
     }
+    files = code_files()
+    manifest["code_hash"], manifest["code_files"] = code_hash(files), files
     t_all = time.perf_counter()
     # every data stage a section's kernel runs appends a line here (rugbot.cache.data_stage)
-    stage_log = out / ".stages.jsonl"
+    stage_log, progress_log = out / ".stages.jsonl", out / ".progress.log"
     stage_log.unlink(missing_ok=True)
-    old_env = os.environ.get(STAGE_LOG_ENV)
+    progress_log.unlink(missing_ok=True)
+    progress_log.touch()
+    old_env = {k: os.environ.get(k) for k in (STAGE_LOG_ENV, PROGRESS_ENV)}
     os.environ[STAGE_LOG_ENV] = str(stage_log)
+    os.environ[PROGRESS_ENV] = str(progress_log)      # sections and their workers note progress here
+    tail = Tail(progress_log, lambda line: _say("  " + line, progress))
+    tail.start()
 
     def stages():
         manifest["data"], manifest["data_seconds"] = stage_summary(stage_log)
 
-    bar = tqdm(nbs, desc=f"paper ({p.profile})", unit="section", disable=not progress)
     try:
-        _execute(nbs, bar, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages)
+        _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages, progress)
     finally:
-        if old_env is None:
-            os.environ.pop(STAGE_LOG_ENV, None)
-        else:
-            os.environ[STAGE_LOG_ENV] = old_env
+        tail.stop()
+        for k, v in old_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        progress_log.unlink(missing_ok=True)
     stages()
     stage_log.unlink(missing_ok=True)
     manifest["total_seconds"] = round(time.perf_counter() - t_all, 1)
@@ -181,13 +282,37 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     return manifest
 
 
-def _execute(nbs, bar, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages) -> None:
+def _say(line: str, progress: bool) -> None:
+    """One progress line for a person: on stdout (papermill --log-output shows it in the terminal)."""
+    if progress:
+        print(f"[{datetime.now().strftime('%H:%M:%S')}] {line}", flush=True)
+
+
+def portable_metadata(nb_path: Path) -> None:
+    """Rewrite papermill's record of the input and output paths repository-relative (in place)."""
+    from rugbot.cache import atomic_path
+
+    nb = json.loads(Path(nb_path).read_text())
+    pm_meta = nb.get("metadata", {}).get("papermill", {})
+    changed = False
+    for key in ("input_path", "output_path"):
+        v = pm_meta.get(key)
+        if isinstance(v, str) and os.path.isabs(v):
+            pm_meta[key] = os.path.relpath(v, REPO_ROOT)
+            changed = True
+    if changed:
+        with atomic_path(nb_path) as tmp:
+            Path(tmp).write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n")
+
+
+def _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages, progress) -> None:
     """Run the section notebooks in order, recording each in ``manifest``; stop at the first failure."""
     import papermill as pm
 
-    for nb in bar:
-        bar.set_postfix_str(nb.stem)
+    t_all = time.perf_counter()
+    for i, nb in enumerate(nbs, 1):
         dst = exe / nb.name
+        _say(f"section {i}/{len(nbs)} {nb.stem} started", progress)
         t0 = time.perf_counter()
         try:
             pm.execute_notebook(str(nb), str(dst), parameters={"profile": profile, "overrides": overrides}, kernel_name=kernel,
@@ -197,6 +322,14 @@ def _execute(nbs, bar, exe, profile, overrides, kernel, notebooks_dir, manifest,
             manifest["failed"] = _failure(nb, e)
             stages()
             write_json(out / "MANIFEST.json", manifest)
+            if dst.exists():
+                portable_metadata(dst)
+            _say(f"section {i}/{len(nbs)} {nb.stem} FAILED after {time.perf_counter() - t0:.0f} s", progress)
             raise SectionFailed(manifest["failed"] + f" (executed copy: {os.path.relpath(dst, REPO_ROOT)})") from None
-        manifest["notebooks"][nb.stem] = {"seconds": round(time.perf_counter() - t0, 1), "status": "ok",
+        portable_metadata(dst)
+        secs = time.perf_counter() - t0
+        manifest["notebooks"][nb.stem] = {"seconds": round(secs, 1), "status": "ok",
                                           "executed": os.path.relpath(dst, REPO_ROOT)}
+        stages()
+        write_json(out / "MANIFEST.json", manifest)          # a partial record survives a killed run
+        _say(f"section {i}/{len(nbs)} {nb.stem} done in {secs:.0f} s ({time.perf_counter() - t_all:.0f} s so far)", progress)

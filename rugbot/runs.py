@@ -23,16 +23,16 @@ import pickle
 import platform
 import time
 import weakref
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from tqdm.auto import tqdm
 
 from rugbot import metrics, models
+from rugbot.progress import headless, note
 from rugbot.cache import atomic_path, cache_dir
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
 from rugbot.params import MODELS, REGIMES, Params, stable_hash
@@ -246,6 +246,8 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
     t0 = time.perf_counter()
     m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress,
                      threads=threads, eval_batch_size=eval_batch_size)
+    if hasattr(m, "desc"):
+        m.desc = spec.label()
     m.fit(xtr, ytr, val=(xva, yva))
     proba = m.predict_proba(xte).astype(np.float32)
     pred = proba.argmax(1)
@@ -272,7 +274,8 @@ def _init_worker(frame_table: pd.DataFrame) -> None:
 
 
 def _work(spec: RunSpec) -> RunResult:
-    return run(spec, _WORKER_TABLE, progress=False, threads=1)
+    # in a paper run a worker notes its epochs (rugbot.progress); interactively it stays quiet
+    return run(spec, _WORKER_TABLE, progress=headless(), threads=1)
 
 
 # relative training cost per window: fp32 seconds of each mixed run of notebook 04 at paper
@@ -295,19 +298,47 @@ def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, 
     if todo:
         for s in todo.values():                      # refuse bad input before any training starts
             check_frame_table(frame_table, s.regime)
+        n_train = {r: int(regime_rows(frame_table, r)["train"].sum()) for r in {s.regime for s in todo.values()}}
+        cost = {k: n_train[s.regime] * _MODEL_COST[s.model] for k, s in todo.items()}
+        done = _Done(cost, len(by_key), progress)
         if workers <= 1 or len(todo) == 1:
-            for s in tqdm(list(todo.values()), desc="runs", disable=not progress):
-                by_key[s.key] = run(s, frame_table, progress=progress, threads=threads)
+            for k, s in todo.items():
+                by_key[k] = run(s, frame_table, progress=progress, threads=threads)
+                done(k, by_key[k])
         else:
             with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
                                      initializer=_init_worker, initargs=(frame_table,)) as ex:
                 # longest first, so a long run does not start last while the other cores idle
-                n_train = {r: int(regime_rows(frame_table, r)["train"].sum()) for r in {s.regime for s in todo.values()}}
-                order = sorted(todo, key=lambda k: -n_train[todo[k].regime] * _MODEL_COST[todo[k].model])
-                futs = {k: ex.submit(_work, todo[k]) for k in order}
-                for k in tqdm(list(futs), desc=f"runs ({workers} workers)", disable=not progress):
-                    by_key[k] = futs[k].result()
+                order = sorted(todo, key=lambda k: -cost[k])
+                futs = {ex.submit(_work, todo[k]): k for k in order}
+                if progress:
+                    note(f"runs: {len(todo)} to train in {min(workers, len(todo))} worker processes, "
+                         f"{len(by_key)} read from the run store")
+                for f in as_completed(futs):
+                    k = futs[f]
+                    by_key[k] = f.result()
+                    done(k, by_key[k])
     return [by_key[s.key] for s in specs]
+
+
+class _Done:
+    """One line per finished run, with an estimate of the time left from the runs' relative costs."""
+
+    def __init__(self, cost: dict[str, float], n_cached: int, progress: bool):
+        self.cost, self.total, self.progress = cost, sum(cost.values()), progress
+        self.done_cost, self.n, self.t0 = 0.0, 0, time.perf_counter()
+
+    def __call__(self, key: str, r: RunResult) -> None:
+        self.n += 1
+        self.done_cost += self.cost[key]
+        if not self.progress:
+            return
+        el = time.perf_counter() - self.t0
+        left = el / self.done_cost * (self.total - self.done_cost) if self.done_cost else 0.0
+        eta = (f"; ~{left / 60:.0f} min left" if left >= 90 else f"; ~{left:.0f} s left") if self.n < len(self.cost) \
+            else f"; all {self.n} in {el / 60:.1f} min"
+        note(f"run {self.n}/{len(self.cost)} done: {r.spec['model']}/{r.spec['regime']}/{r.spec['ablation']}/"
+             f"seed{r.spec['seed']}: test macro-F1 {r.macro_f1:.3f}, trained in {r.wall_s:.0f} s{eta}")
 
 
 def summary(results: list[RunResult], n_boot: int = 1000) -> pd.DataFrame:
@@ -350,7 +381,7 @@ def table2_kinematic(results: dict, sim_only: RunResult | None = None, n_boot: i
                      "Paper F1": paper.TABLE2[model if group != "Sim-to-real (Group E)" else "transformer_sim_only"]})
 
     for (m,), r in results.items():
-        row("Kinematic (Group A)", models.LABELS[m], m, r)
+        row("Kinematic (Group A)", models.label(m, r.spec["width"]), m, r)
     for label in VISION_ROWS:
         key = {"SigLIP + Linear": "siglip_linear", "SigLIP + MLP": "siglip_mlp", "Fusion (SigLIP+kin)": "fusion",
                "SmolVLM zero-shot": "smolvlm"}[label]
@@ -373,7 +404,7 @@ def plot_curves(results: dict):
         h = r.history
         if not h.get("loss"):
             continue                                   # logistic regression: no epochs
-        name = models.LABELS.get(r.spec["model"], r.spec["model"])
+        name = models.label(r.spec["model"], r.spec["width"])
         ep = np.arange(1, len(h["loss"]) + 1)
         ax.plot(ep, h["loss"], marker="o", label=name)
         bx.plot(ep[:len(h["val_f1"])], h["val_f1"], marker="o", label=f"{name} (test {r.macro_f1:.3f})")

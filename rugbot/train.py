@@ -48,9 +48,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.func import functional_call
-from tqdm.auto import tqdm
 
 from rugbot import metrics
+from rugbot.progress import bar as progress_bar
 from rugbot.taxonomy import N_CLASSES
 from rugbot.windows import Windows
 
@@ -313,7 +313,8 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
     gen = torch.Generator().manual_seed(seed)
     n_batches = (n + cfg.batch_size - 1) // cfg.batch_size
     hist = History()
-    bar = tqdm(total=cfg.epochs * n_batches, desc=desc, unit="batch", disable=not progress, leave=False)
+    bar = progress_bar(total=cfg.epochs * n_batches, desc=desc, unit="batch", disable=not progress, leave=False,
+                       every_s=300)
     t_all = time.perf_counter()
     for epoch in range(cfg.epochs):
         module.train()
@@ -357,6 +358,7 @@ class TorchClassifier:
         self.progress = progress
         self.module: nn.Module | None = None
         self.history: History | None = None
+        self.desc = type(self).__name__      # what the progress bar / lines call this run
 
     def build(self, n_features: int) -> nn.Module:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -365,7 +367,7 @@ class TorchClassifier:
         torch.manual_seed(self.seed)
         self.module = self.build(windows.n_features)
         self.history = fit(self.module, windows, np.asarray(y), self.train, self.seed, val=val,
-                           progress=self.progress, desc=type(self).__name__)
+                           progress=self.progress, desc=self.desc)
         return self
 
     def predict_proba(self, windows: Windows) -> np.ndarray:

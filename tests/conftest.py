@@ -34,7 +34,8 @@ def quick_paper(quick_cache, tmp_path_factory):
     with pytest.MonkeyPatch.context() as mp:            # papermill kernels inherit the environment
         mp.setenv("RUGBOT_CACHE", str(quick_cache))
         mp.setenv("RUGBOT_OUT", str(out))
-        pm.execute_notebook(str(NOTEBOOKS_DIR / "00_paper.ipynb"), str(out / "executed" / "00_paper.ipynb"),
+        # relative paths, as `make quick` gives them (papermill records them in the notebook)
+        pm.execute_notebook(os.path.relpath(NOTEBOOKS_DIR / "00_paper.ipynb"), os.path.relpath(out / "executed" / "00_paper.ipynb"),
                             parameters={"profile": "quick"}, kernel_name="python3", cwd=str(NOTEBOOKS_DIR),
                             progress_bar=False)
     return out

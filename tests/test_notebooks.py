@@ -15,6 +15,8 @@ def test_source_notebook_is_clean(nb):
     data = json.loads(nb.read_text())
     code = [c for c in data["cells"] if c["cell_type"] == "code"]
     assert not any(c.get("outputs") or c.get("execution_count") for c in code), f"{nb.name} carries outputs"
+    ids = [c.get("id") for c in data["cells"]]
+    assert all(ids) and len(set(ids)) == len(ids), f"{nb.name}: every cell needs a unique id (nbformat 4.5)"
     if nb.name[:2].isdigit():
         tagged = [c for c in code if "parameters" in c.get("metadata", {}).get("tags", [])]
         assert len(tagged) == 1 and code[0] is tagged[0], f"{nb.name}: the first code cell must be the one tagged 'parameters'"
@@ -79,10 +81,17 @@ def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
         assert not errors, name
     report = (quick_paper / "REPRODUCTION.md").read_text()
     assert "The real split here is the surrogate demonstrator" in report
+    assert report.splitlines()[2].startswith("> **quick scale: the verdicts below are not evidence.**")
     n_claims, not_run = map(int, re.search(r"Claims: (\d+);.*not run: (\d+);", report).groups())
     assert report.count("\n| ") == n_claims + 1 and n_claims > 40
-    # without local weights only the four pretrained vision rows are not run
-    assert not_run == 4 and "| 87.2% (43.6% ArUco" in report and "median clip" in report
+    # only the pretrained vision rows whose weights are not present here are not run (0 to 4)
+    from rugbot.params import load
+    from rugbot.vision.frames import resolve
+    from rugbot.vision.weights import HUB_REPOS, locate
+    v = load("quick").vision
+    absent = {k: not locate(resolve(d), HUB_REPOS[k]).is_dir() for k, d in (("siglip", v.siglip_dir), ("smolvlm", v.smolvlm_dir))}
+    assert not_run == 3 * absent["siglip"] + absent["smolvlm"]
+    assert "| 87.2% (43.6% ArUco" in report and "median clip" in report
 
 
 @pytest.mark.parametrize("name,rows", [("table3_ablation", 7), ("table4_regimes", 5), ("table4_real_only_models", 5), ("seeds", 4),
@@ -171,3 +180,84 @@ def test_data_stages_are_logged_and_summarised(tmp_path, monkeypatch):
     assert status == {"sim": "generated", "recordings": "cached", "vision embeddings": "not run"}
     assert set(secs) == set(status) and secs["vision embeddings"] == 0
     assert stage_summary(tmp_path / "missing.jsonl")[0]["sim"] == "not run"
+
+
+def test_a_quick_run_leaves_no_absolute_path_and_shows_its_progress(quick_paper):
+    """MANIFEST.json and every executed notebook are free of this machine's paths; the master's
+    output carries a line per section start and end and per finished run (what --log-output shows)."""
+    from rugbot.params import REPO_ROOT
+    root = str(REPO_ROOT)
+    texts = {"MANIFEST.json": (quick_paper / "MANIFEST.json").read_text()}
+    texts |= {p.name: p.read_text() for p in (quick_paper / "executed").glob("*.ipynb")}
+    absolute = re.compile(rf"(?<![\w.])({re.escape(root)}|{re.escape(str(quick_paper))})")   # ../../tmp/... is fine
+    for name, text in texts.items():
+        assert not absolute.search(text), (name, absolute.search(text))
+    master = json.loads((quick_paper / "executed" / "00_paper.ipynb").read_text())
+    out = "".join(o.get("text", "") if isinstance(o.get("text", ""), str) else "".join(o["text"])
+                  for c in master["cells"] for o in c.get("outputs", []) if o.get("output_type") == "stream")
+    for s in SECTIONS:
+        assert f"{s} started" in out and re.search(rf"{s} done in \d+ s", out), s
+    assert re.search(r"run \d+/\d+ done: \w+/\w+/\w+/seed\d+: test macro-F1 0\.\d{3}", out)
+    assert "before this run:" in out and "after this run: " in out and "current" in out.split("after this run:")[1]
+    assert "without encryption" not in out and "Warning" not in out, "the master's output holds a warning"
+    # saved section outputs hold finished lines, never a bar frozen at 0 %
+    for name in SECTIONS:
+        nb = json.loads((quick_paper / "executed" / f"{name}.ipynb").read_text())
+        text = "".join("".join(o.get("text", [])) for c in nb["cells"] for o in c.get("outputs", []))
+        assert " 0%|" not in text, name
+
+
+def test_status_names_the_files_changed_since_the_outputs_were_made(tmp_path):
+    import subprocess
+    from rugbot.params import REPO_ROOT
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", "--depth", "1", f"file://{REPO_ROOT}", str(clone)], check=True)
+    out = clone / "figures"
+    out.mkdir(exist_ok=True)
+    files = runner.code_files(clone)
+    assert "rugbot/train.py" in files and "params/paper.yaml" in files and "notebooks/04_model_comparison.ipynb" in files
+    assert not any("executed" in f for f in files)
+    manifest = {"git_commit": "abc", "finished": "now", "total_seconds": 1.0, "code_files": files,
+                "code_hash": runner.code_hash(files)}
+    (out / "MANIFEST.json").write_text(json.dumps(manifest))
+    current, msg = runner.status(out, root=clone)
+    assert current is True and "current" in msg
+    (clone / "rugbot" / "taxonomy.py").write_text((clone / "rugbot" / "taxonomy.py").read_text() + "\n# touched\n")
+    (clone / "params" / "mine.yaml").write_text("profile: mine\n")
+    current, msg = runner.status(out, root=clone)
+    assert current is False and "2 file(s) changed" in msg and "rugbot/taxonomy.py" in msg and "params/mine.yaml" in msg
+    del manifest["total_seconds"]
+    (out / "MANIFEST.json").write_text(json.dumps(manifest))
+    assert runner.status(out, root=clone)[0] is False and "incomplete" in runner.status(out, root=clone)[1]
+    (out / "MANIFEST.json").write_text("{not json")
+    assert runner.status(out, root=clone)[0] is None
+    from rugbot import cli
+    assert cli.main(["status", str(tmp_path / "nowhere")]) == 1
+
+
+def test_progress_lines_in_a_paper_run(tmp_path, monkeypatch, capsys):
+    from rugbot import progress
+    log = tmp_path / "progress.log"
+    assert not progress.headless()
+    got = []
+    tail = progress.Tail(log, got.append, interval_s=0.05)
+    log.touch()
+    tail.start()
+    monkeypatch.setenv(progress.PROGRESS_ENV, str(log))
+    b = progress.bar(total=4, desc="demo", unit="step", quiet_below_s=0)
+    assert isinstance(b, progress.LineBar)
+    for _ in range(4):
+        b.update()
+    b.set_postfix(epoch="1/1", loss="0.1")
+    b.close()                                           # the postfix line said it all: no repeat
+    b.close()
+    for x in progress.bar(range(3), desc="iter", quiet_below_s=0):
+        pass
+    for x in progress.bar(range(3), desc="instant"):    # done in no time (a cache read): no line
+        pass
+    tail.stop()
+    assert got == [line for line in log.read_text().splitlines()]
+    assert got[0].startswith("demo: 4/4 step (100%)") and "epoch=1/1 loss=0.1" in got[0]
+    assert len(got) == 2 and got[1].startswith("iter: done, 3/3")
+    assert "demo: 4/4" in capsys.readouterr().out        # printed too (the notebook keeps it)
+    assert progress.bar(range(2), disable=True).disable  # disabled: a silent tqdm

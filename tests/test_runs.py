@@ -141,3 +141,16 @@ def test_notebook_04_executes_in_the_quick_profile(quick_paper):
         assert len(row) == 1, name
         status = str(row["Status"].iloc[0])
         assert status == "run" or status.startswith("not run (weights not present"), (name, status)
+
+
+def test_labels_follow_the_window_width(store, table):
+    """W = 7 gives "LogReg (window-7)" and 91-d in Table 2, not the paper's window-11 / 143-d."""
+    from rugbot import models, params
+    p = params.load("quick", overrides={"windows.width": 7, "train.max_train_windows": 500})
+    assert models.label("logreg_window", 7) == "LogReg (window-7)" and models.label("lstm", 7) == "LSTM"
+    res = {(m,): runs.run(runs.make_spec(p, table, m), table, progress=False, threads=1)
+           for m in ("logreg_frame", "logreg_window")}
+    t2 = runs.table2_kinematic(res, n_boot=0)
+    kin = t2[t2["Group"] == "Kinematic (Group A)"]
+    assert list(kin["Model"]) == ["LogReg (per-frame)", "LogReg (window-7)"]
+    assert list(kin["Input"]) == ["13-d", "91-d"]

@@ -413,3 +413,29 @@ def test_merge_into_the_kinematic_table2(clips, tmp_path, tmp_out):
     lo, hi = vis.ci["HOG + Linear (offline appearance)"]          # one test clip: the interval is the point
     assert hog["95% CI"] == f"{lo:.3f}–{hi:.3f}" and abs(lo - hog["Test macro-F1"]) < 1e-9
     assert m.iloc[1]["Paper F1"] == 0.670 and m.iloc[1]["Input"] == "768-d"
+
+
+def test_weights_are_found_in_the_hugging_face_cache_too(tmp_path, monkeypatch):
+    """`hf download` without --local-dir puts a checkpoint in the hub cache; it is used when
+    weights/ lacks it, and weights/ wins when both exist."""
+    from rugbot.vision.weights import HUB_REPOS, locate
+    cache = tmp_path / "hub"
+    snap = cache / "models--google--siglip-base-patch16-224" / "snapshots" / "0123abc"
+    snap.mkdir(parents=True)
+    (snap / "config.json").write_text("{}")
+    (cache / "models--google--siglip-base-patch16-224" / "refs").mkdir()
+    (cache / "models--google--siglip-base-patch16-224" / "refs" / "main").write_text("0123abc")
+    monkeypatch.setenv("HF_HUB_CACHE", str(cache))
+    import importlib
+
+    import huggingface_hub.constants
+    importlib.reload(huggingface_hub.constants)          # the hub reads its cache location at import
+    try:
+        missing = tmp_path / "weights" / "siglip-base-patch16-224"
+        assert locate(missing, HUB_REPOS["siglip"]) == snap
+        assert locate(missing, HUB_REPOS["smolvlm"]) == missing     # not cached: the configured dir
+        missing.mkdir(parents=True)
+        assert locate(missing, HUB_REPOS["siglip"]) == missing      # a local copy wins
+    finally:
+        monkeypatch.delenv("HF_HUB_CACHE")
+        importlib.reload(huggingface_hub.constants)

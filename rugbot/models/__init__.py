@@ -24,8 +24,13 @@ REGISTRY = {
 assert tuple(REGISTRY) == MODELS
 
 NEURAL = ("lstm", "conv1d", "transformer")
-LABELS = {"logreg_frame": "LogReg (per-frame)", "logreg_window": "LogReg (window-11)", "lstm": "LSTM",
-          "conv1d": "Conv1D", "transformer": "Transformer"}
+_LABELS = {"logreg_frame": "LogReg (per-frame)", "logreg_window": "LogReg (window-{W})", "lstm": "LSTM",
+           "conv1d": "Conv1D", "transformer": "Transformer"}
+
+
+def label(name: str, width: int = 11) -> str:
+    """The model's name in tables: ``LogReg (window-7)`` at W = 7 (the paper's W is 11)."""
+    return _LABELS[name].format(W=width) if name in _LABELS else name
 
 
 def hyper_params(name: str, params) -> dict:

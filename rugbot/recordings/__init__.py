@@ -200,7 +200,7 @@ def clips(params: Params, progress: bool = True) -> pd.DataFrame:
 
 def _clip_records(jobs: list[dict], todo: list[dict], pj: dict, workers: int, progress: bool) -> list:
     """Read back the cached clips and render / track the rest (in ``workers`` processes)."""
-    from tqdm.auto import tqdm
+    from rugbot.progress import bar as tqdm
 
     recs = []
     bar = tqdm(total=len(jobs), desc=f"clips ({jobs[0]['source'] if jobs else 'none'})", disable=not progress, leave=False)

@@ -14,8 +14,15 @@ from rugbot.tracking import HookTracker, load_calibration
 PAPER_CLIP = {"frames": 335, "aruco": 43.6, "tape": 40.9, "interp": 2.7, "untracked": 15.5, "coverage": 87.2}
 
 
-def coverage_table(cl: pd.DataFrame, label: str = "real (surrogate)") -> pd.DataFrame:
+def clips_label(cl: pd.DataFrame) -> str:
+    """What the clips are: "real (surrogate)", "real (recorded)", or "real" for a mix."""
+    src = set(cl["source"].astype(str)) if "source" in cl else set()
+    return f"real ({src.pop()})" if len(src) == 1 else "real"
+
+
+def coverage_table(cl: pd.DataFrame, label: str | None = None) -> pd.DataFrame:
     """One row per clip (percentages), then our pooled and median clip, then the paper's representative clip."""
+    label = label or clips_label(cl)
     pct = lambda v: round(100 * float(v), 1) if pd.notna(v) else np.nan
     rows = [{"clip": r.clip, "split": r.split, "frames": int(r.frames), "aruco_%": pct(r.aruco), "tape_%": pct(r.tape),
              "interp_%": pct(r.interp), "untracked_%": pct(r.untracked), "coverage_%": pct(r.coverage),
@@ -36,8 +43,15 @@ def coverage_table(cl: pd.DataFrame, label: str = "real (surrogate)") -> pd.Data
     return pd.DataFrame(rows)
 
 
+NO_TRUTH = ("no tracker-error figures: they need the renderer's true tip, which only surrogate clips have "
+            "(recorded clips carry no ground truth)")
+
+
 def error_table(err: pd.DataFrame, px_per_mm: float | None = None) -> pd.DataFrame:
-    """Tracker error against the rendered tip: median and 95th percentile, per source and overall."""
+    """Tracker error against the rendered tip: median and 95th percentile, per source and overall.
+
+    Without ground truth (recorded clips) every figure is NaN and :data:`NO_TRUTH` says why.
+    """
     rows = []
     for name, e in [*((s, err[err["source"] == s]) for s in ("aruco", "tape", "interp")), ("all tracked", err[err["source"] != "none"])]:
         v = e["error_px"].to_numpy(float)

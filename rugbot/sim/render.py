@@ -156,7 +156,7 @@ def trace_figure(ep: Episode, title: str = ""):
     groups = [("hook position", ["hook_x", "hook_y"]), ("hook velocity", ["hook_vx", "hook_vy"]),
               ("hook orientation", ["hook_dx", "hook_dy"]), ("engaged / gripper", ["hook_engaged", "gripper_open"]),
               ("arm joints (rad)", [n for n in FEATURE_NAMES if n.startswith("j")])]
-    fig, axes = plt.subplots(len(groups) + 1, 1, figsize=(12, 8.5), sharex=True,
+    fig, axes = plt.subplots(len(groups) + 1, 1, figsize=(13.5, 8.5), sharex=True,
                              gridspec_kw={"height_ratios": [0.35] + [1] * len(groups)})
     band = axes[0]
     cut = np.flatnonzero(np.diff(lab)) + 1
@@ -170,7 +170,8 @@ def trace_figure(ep: Episode, title: str = ""):
         for col in cols:
             ax.plot(x, t[col].to_numpy(), lw=0.9, label=col)
         ax.set_ylabel(name, fontsize=8)
-        ax.legend(loc="upper right", fontsize=7, ncol=len(cols), frameon=False)
+        # beside the panel, not over its curves
+        ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=7, frameon=False, borderaxespad=0)
         for a in cut:
             ax.axvline(a - 0.5, color="0.85", lw=0.5, zorder=0)
     axes[-1].set_xlabel("frame (20 fps)")

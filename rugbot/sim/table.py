@@ -96,7 +96,7 @@ def check_choreography(params: Params, knot=KNOT) -> None:
 
 def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Simulate every episode (no cache): (frame table, validation report)."""
-    from tqdm.auto import tqdm
+    from rugbot.progress import bar as tqdm
 
     n = params.sim.episodes
     # A worker costs ~3 s to start (imports + mesh loading); an episode ~0.1-0.3 s. Small runs

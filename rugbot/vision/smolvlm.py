@@ -143,7 +143,7 @@ def answers(model_dir: str | Path, frames, max_new_tokens: int = 12, progress: b
     Returns ``(answers, decode report)``; the cache key is the weights' fingerprint, the prompt,
     the decoding budget and the frames.
     """
-    from tqdm.auto import tqdm
+    from rugbot.progress import bar as tqdm
 
     from rugbot.cache import cache_dir, write_json
     from rugbot.params import stable_hash

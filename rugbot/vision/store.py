@@ -50,7 +50,7 @@ def cached_features(name: str, key, frames: pd.DataFrame, make_encoder: Callable
 def _encode_all(frames: pd.DataFrame, make_encoder: Callable[[], Callable], path: Path, name: str,
                 batch_size: int, progress: bool, desc: str | None) -> Features:
     """Run the encoder over every frame and cache the result at ``path``."""
-    from tqdm.auto import tqdm
+    from rugbot.progress import bar as tqdm
 
     encode = make_encoder()
     n = len(frames)

@@ -28,7 +28,7 @@ from rugbot import paper
 from rugbot.params import Params
 from rugbot.taxonomy import NAMES
 from rugbot.vision import appearance, frames as F, heads as H, siglip, smolvlm
-from rugbot.vision.weights import WeightsError, WeightsMissing
+from rugbot.vision.weights import HUB_REPOS, WeightsError, WeightsMissing, locate
 
 COLUMNS = ("Group", "Model", "Input", "Train windows", "F1", "Split", "Paper F1", "Status")
 GROUP = "Vision (Group C)"
@@ -122,7 +122,7 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
     boot = dict(ci=ci, n_boot=params.train.bootstrap)
 
     # SigLIP probes and fusion
-    sig_dir = F.resolve(vp.siglip_dir)
+    sig_dir = locate(F.resolve(vp.siglip_dir), HUB_REPOS["siglip"])
     try:
         emb = siglip.embeddings(sig_dir, fr, batch_size=vp.batch_size, progress=progress)
         notes.append(f"SigLIP ({shown(sig_dir)}): {emb.X.shape[1]}-d embeddings, {'loaded from the cache' if emb.cached else 'computed'}; "
@@ -142,7 +142,7 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
     # SmolVLM zero-shot smoke test
     smoke_marker = f"val† ({vp.smolvlm_frames}-frame smoke test)" if vp.smolvlm_split == "val" else \
         f"{vp.smolvlm_split}† ({vp.smolvlm_frames}-frame smoke test)"
-    vlm_dir = F.resolve(vp.smolvlm_dir)
+    vlm_dir = locate(F.resolve(vp.smolvlm_dir), HUB_REPOS["smolvlm"])
     answers_df = None
     try:
         smoke = F.smoke_frames(frame_table, clips, vp.smolvlm_frames, vp.smolvlm_split)
@@ -196,7 +196,7 @@ def smolvlm_answers(params: Params, frame_table: pd.DataFrame, clips, progress: 
     vp = params.vision
     smoke = F.smoke_frames(frame_table, clips, vp.smolvlm_frames, vp.smolvlm_split)
     try:
-        ans, _ = smolvlm.answers(F.resolve(vp.smolvlm_dir), smoke, vp.smolvlm_max_new_tokens, progress=progress)
+        ans, _ = smolvlm.answers(locate(F.resolve(vp.smolvlm_dir), HUB_REPOS["smolvlm"]), smoke, vp.smolvlm_max_new_tokens, progress=progress)
     except (WeightsMissing, WeightsError):   # run() says which and why
         return None
     return answer_table(smoke, ans)

@@ -47,6 +47,25 @@ def read_config(model_dir: Path, expected: str, model_types: tuple[str, ...]) ->
     return cfg
 
 
+# The hub repositories of the two checkpoints, for finding them in the Hugging Face cache.
+HUB_REPOS = {"siglip": "google/siglip-base-patch16-224", "smolvlm": "HuggingFaceTB/SmolVLM2-256M-Video-Instruct"}
+
+
+def locate(model_dir: Path, repo_id: str | None = None) -> Path:
+    """``model_dir`` when it exists; else the newest snapshot of ``repo_id`` in the user's Hugging
+    Face cache (``HF_HUB_CACHE`` / ``HF_HOME`` / ``~/.cache/huggingface``), found offline by
+    ``huggingface_hub``; else ``model_dir`` (the caller then reports it missing)."""
+    model_dir = Path(model_dir)
+    if model_dir.is_dir() or repo_id is None:
+        return model_dir
+    try:
+        from huggingface_hub import snapshot_download
+        snap = Path(snapshot_download(repo_id, local_files_only=True))
+    except Exception:  # not cached, or no hub library: the configured directory stays the answer
+        return model_dir
+    return snap if snap.is_dir() else model_dir
+
+
 def fingerprint(model_dir: Path) -> str:
     """Content key of a weights directory: its JSON files' bytes, and each weights file's size plus
     the SHA-256 of its first and last MiB (cheap for an 800 MB file, changes with any re-download)."""
