@@ -1,122 +1,32 @@
-# Quick scale: the same keys, small, so the whole paper runs in minutes (CI). Validated by rugbot/params.py;
-# check with `rugbot params check params/paper.yaml`.
+# Quick scale: the paper profile, small, so the whole paper runs in minutes (CI). This file states
+# only what differs from params/paper.yaml; loading merges it over that file (`base`). Validated
+# by rugbot/params.py; check with `rugbot params check params/quick.yaml`.
+base: paper
 profile: quick
-seed: 0
-
-warp:                       # the miniature warp (not given in the paper; a tabletop frame)
-  n_pairs: 8
-  pair_pitch_m: 0.028
-  thread_gap_m: 0.010
-  frame_width_m: 0.28
-  frame_height_m: 0.20
-  knot_row_y: 0.55
-  engage_radius: 0.012
-  engage_band: 0.15
 
 sim:                        # §3.3
   episodes: 6
-  knots_per_episode: 2          # quick: 2 knots, as the quick clips (rugbot/knot.py); ~640 frames an episode
-  fps: 20
-  timestep: 0.002
-  joint_noise_rad: 0.04
-  feature_noise: 0.003
-  durations_s:              # the robot's pace along the knot's paths (reasons: rugbot/params.py SimDurations)
-    grasp: 2.6
-    loop_r: 3.25
-    loop_l: 3.25
-    pull: 2.3
-    beat: 2.3
-    advance: 1.6
-    reset: 3.2
-  duration_jitter: 0.15     # each instance lasts mean x U(0.85, 1.15)
-  max_attempts: 8           # fresh seeds per episode before the dataset gives up
-  gripper_closed_below: 0.3 # validation: PULL keeps gripper_open below this
-  joint_limit_margin_rad: 0.01
-  max_jump: 0.25            # validation: hook step per frame, normalised units (70 mm in 50 ms: an outlier)
-  workers: 2
+  knots_per_episode: 2      # quick: 2 knots, as the quick clips (rugbot/knot.py); ~640 frames an episode
   render_width: 320
   render_height: 240
 
 recordings:                 # §3.2
-  clips_dir: null           # null: render the surrogate demonstrator; else a folder of mp4/avi + <clip>.labels.csv
-  calibration: null         # null: <clips_dir>/calibration.json
   n_clips: 6
   split: {train: 3, val: 1, test: 2}
-  train_files: null         # null: split by file name order (first train, next val, last test)
-  val_files: null
-  test_files: null
-  fps: 20
-  frames_per_clip: 240     # surrogate: whole knots that fit; 240 gives two, so real clips hold ADVANCE too
-  width: 640                # 640x480: the 18 mm markers get ~29 px (at 320x240 ~14 px, too few when tilted)
-  height: 480
-  surrogate:                # the demonstrator's behaviour; reasons in rugbot/params.py and surrogate.py
-    workers: 2
-    tempo_sigma: 0.12
-    hesitation_prob: 0.15
-    redo_loop_prob: 0.06
-    finger_occlusion_rate_hz: 0.25
-    annotator_jitter_frames: 2
-    blur_samples: 3         # motion blur: 3 renders over a 1/30 s exposure per frame
-
-tracking:                   # §3.2
-  aruco_dictionary: DICT_4X4_50
-  marker_ids: [0, 1, 2]
-  tape_hsv_low: [5, 150, 110]  # S >= 150: tape is > 200; blurred skin-over-red-yarn fringes are 120-150
-  tape_hsv_high: [22, 255, 255]
-  tape_min_area_px: 40      # a partly hidden tape band still shows >= 40 px at 640x480
-  tape_min_solidity: 0.6    # a tape band is a solid blob; blurred skin/yarn fringes are thin rings
-  max_gap: 5
-  coverage_threshold: 0.80
-  orientation_from_aruco: false
-  workers: 2
-
-windows:                    # §2.1, §3.4
-  width: 11
+  frames_per_clip: 240      # surrogate: whole knots that fit; 240 gives two, so real clips hold ADVANCE too
 
 train:                      # §2.4
-  batch_size: 128            # smaller than the paper's 512 so a few thousand windows still give ~100 steps
-  lr: 0.001
+  batch_size: 128           # smaller than the paper's 512 so a few thousand windows still give ~100 steps
   epochs: 2
   seeds: [0, 1]
-  precision: fp32           # the paper's path (quick runs test it; the speed options: params/paper.yaml)
+  precision: fp32           # the paper's path, so the quick runs (and CI) exercise it
   center_token_only: false
   dropout_masks: torch
   attention: sdpa
-  device: auto
   max_train_windows: 4000
-  threads: null              # null = all cores for one run
-  eval_batch_size: 8192
   bootstrap: 100
 
-models:                     # §2.4
-  logreg: {C: 1.0, max_iter: 300}
-  lstm: {hidden: 192, layers: 2}
-  conv1d: {channels: [64, 128], kernel: 3}
-  transformer: {d_model: 128, layers: 2, heads: 4, ff: 256, dropout: 0.1, positional: sinusoidal}
-
-experiments:                # §2.6-2.8
-  models: [logreg_frame, logreg_window, lstm, conv1d, transformer]
-  regimes: [mixed, real_only, synthetic_only]
-  ablations: [full, no_hook_pos, no_hook_orient, no_hook_engaged, no_hook_vel, no_hook_kin, no_arm_joints]
-  executor: local
-  dask_address: null
-  dask_timeout_s: 10
-  workers: 2
-  whole_grid_first: true    # notebook 04 trains all sections' runs in one pool (no idle core between sections)
-
 vision:                     # §2.5
-  siglip_dir: weights/siglip-base-patch16-224
-  smolvlm_dir: weights/SmolVLM2-256M-Video-Instruct
   probe_frames: 200
-  fusion_frames: 214           # 3750/3500 of probe_frames
-  eval_test: true           # also score on test-clip frames (marked 'test'); the paper reports validation (*)
+  fusion_frames: 214        # 3750/3500 of probe_frames
   smolvlm_frames: 4         # paper: a 64-frame smoke test
-  smolvlm_split: val
-  smolvlm_max_new_tokens: 12
-  batch_size: 32             # frames per SigLIP forward pass
-  probe_C: 1.0               # scikit-learn default
-  probe_max_iter: 1000
-  mlp_hidden: [256]          # two-layer MLP head: 768 -> 256 -> 7
-  mlp_max_iter: 300
-  balanced: true             # class-balanced heads, as the kinematic models (§2.1)
-  hog_size: [128, 96]        # offline appearance baseline: HOG on 128x96 grey frames

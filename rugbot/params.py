@@ -436,19 +436,29 @@ def _validate(raw: dict, name: str) -> Params:
         raise ParamsError(_one_line(name, e)) from None
 
 
-def load(path_or_profile: str | Path, overrides: Mapping[str, Any] | None = None) -> Params:
-    """Load and validate a params file, or a profile name (``"paper"``, ``"quick"``), with optional overrides.
-
-    ``overrides`` maps dotted keys to values (``{"windows.width": 7}``); they are validated exactly
-    like the file, and an unknown key or a bad value is refused with one line naming it
-    (``overrides: windows.widht: unknown key (allowed: width)``).
-    """
+def _find(path_or_profile: str | Path, relative_to: Path | None = None) -> Path:
+    """The file of a profile name, a path (relative to ``relative_to``, the cwd or the repository)."""
     p = Path(path_or_profile)
     if str(path_or_profile) in PROFILES:
-        p = PARAMS_DIR / f"{path_or_profile}.yaml"
-    elif not p.is_absolute() and not p.exists() and (REPO_ROOT / p).exists():
-        p = REPO_ROOT / p          # a repository-relative path, from anywhere (sections run in notebooks/)
-    name = str(path_or_profile)
+        return PARAMS_DIR / f"{path_or_profile}.yaml"
+    if not p.is_absolute() and relative_to is not None and (relative_to / p).exists():
+        return relative_to / p
+    if not p.is_absolute() and not p.exists() and (REPO_ROOT / p).exists():
+        return REPO_ROOT / p          # a repository-relative path, from anywhere (sections run in notebooks/)
+    return p
+
+
+def _merge(base: dict, top: dict) -> dict:
+    """``top`` over ``base``, section by section (a mapping merges, anything else replaces)."""
+    out = dict(base)
+    for k, v in top.items():
+        out[k] = _merge(base[k], v) if isinstance(v, dict) and isinstance(base.get(k), dict) else v
+    return out
+
+
+def _read_raw(p: Path, name: str, seen: tuple = ()) -> dict:
+    """The file's mapping, with its ``base:`` (a profile or a file it states only differences
+    from, e.g. ``quick.yaml``: ``base: paper``) merged underneath; one-line errors naming the file."""
     try:
         raw = yaml.safe_load(p.read_text())
     except (FileNotFoundError, IsADirectoryError):
@@ -459,6 +469,30 @@ def load(path_or_profile: str | Path, overrides: Mapping[str, Any] | None = None
         raise ParamsError(f"{name}:{where}: not valid YAML ({getattr(e, 'problem', e)})") from None
     if not isinstance(raw, dict):
         raise ParamsError(f"{name}: (top level): must be a mapping of sections")
+    if "base" not in raw:
+        return raw
+    base = raw.pop("base")
+    if not isinstance(base, str) or not base:
+        raise ParamsError(f"{name}: base: must be a profile name or a params file (got {base!r})")
+    bp = _find(base, relative_to=p.parent)
+    key = str(bp.resolve()) if bp.exists() else str(bp)
+    if key in seen or str(p.resolve()) == key:
+        raise ParamsError(f"{name}: base: {base} leads back to itself")
+    if len(seen) >= 4:
+        raise ParamsError(f"{name}: base: more than 4 levels of base files")
+    return _merge(_read_raw(bp, f"{name}: base {base}", (*seen, str(p.resolve()))), raw)
+
+
+def load(path_or_profile: str | Path, overrides: Mapping[str, Any] | None = None) -> Params:
+    """Load and validate a params file, or a profile name (``"paper"``, ``"quick"``), with optional overrides.
+
+    ``overrides`` maps dotted keys to values (``{"windows.width": 7}``); they are validated exactly
+    like the file, and an unknown key or a bad value is refused with one line naming it
+    (``overrides: windows.widht: unknown key (allowed: width)``).
+    """
+    p = _find(path_or_profile)
+    name = str(path_or_profile)
+    raw = _read_raw(p, name)
     params = _validate(raw, name)
     if overrides:
         params = _validate(apply_overrides(raw, overrides), "overrides")

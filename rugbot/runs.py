@@ -35,7 +35,7 @@ from rugbot import metrics, models
 from rugbot.progress import headless, note
 from rugbot.cache import atomic_path, cache_dir
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
-from rugbot.params import MODELS, REGIMES, Params, stable_hash
+from rugbot.params import MODELS, REGIMES, Params, TrainParams, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
 from rugbot.windows import from_frame_table
 
@@ -237,7 +237,7 @@ def datasets(spec: RunSpec, frame_table: pd.DataFrame, name: str = "frame table"
 
 
 def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads: int | None = None,
-        eval_batch_size: int = 8192, name: str = "frame table") -> RunResult:
+        eval_batch_size: int = TrainParams().eval_batch_size, name: str = "frame table") -> RunResult:
     """The result of ``spec``: from the store when cached, else trained, evaluated and stored."""
     cached = load(spec)
     if cached is not None:

@@ -50,6 +50,7 @@ from torch import nn
 from torch.func import functional_call
 
 from rugbot import metrics
+from rugbot.params import TrainParams
 from rugbot.progress import bar as progress_bar
 from rugbot.taxonomy import N_CLASSES
 from rugbot.windows import Windows
@@ -77,19 +78,22 @@ def cpu_has_bf16() -> bool:
     return " avx512_bf16" in flags or " amx_bf16" in flags
 
 
+_P = TrainParams()   # the defaults live in rugbot/params.py (one place)
+
+
 @dataclass
 class TrainConfig:
-    """The engine's knobs (a subset of ``params.train``)."""
+    """The engine's knobs (a subset of ``params.train``; ``device`` resolved)."""
 
-    batch_size: int = 512
-    lr: float = 1e-3
-    epochs: int = 12
-    precision: str = "fp32"
-    dropout_masks: str = "torch"
-    attention: str = "sdpa"
-    device: str = "cpu"
-    threads: int | None = None
-    eval_batch_size: int = 8192
+    batch_size: int = _P.batch_size
+    lr: float = _P.lr
+    epochs: int = _P.epochs
+    precision: str = _P.precision
+    dropout_masks: str = _P.dropout_masks
+    attention: str = _P.attention
+    device: str = "cpu"              # resolved: TrainConfig.from_params resolves params' "auto"
+    threads: int | None = _P.threads
+    eval_batch_size: int = _P.eval_batch_size
 
     @classmethod
     def from_params(cls, tp) -> "TrainConfig":
@@ -277,7 +281,8 @@ def set_threads(threads: int | None) -> int:
 
 
 @torch.inference_mode()
-def predict_logits(module: nn.Module, windows: Windows, batch_size: int = 8192, precision: str = "fp32") -> np.ndarray:
+def predict_logits(module: nn.Module, windows: Windows, batch_size: int = _P.eval_batch_size,
+                   precision: str = "fp32") -> np.ndarray:
     """(n, C) logits of every window, in large batches, gathered by index."""
     module.eval()
     dev = next(module.parameters()).device

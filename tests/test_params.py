@@ -26,16 +26,44 @@ def test_paper_numbers():
     assert (p.models.transformer.d_model, p.models.transformer.heads, p.models.transformer.ff) == (128, 4, 256)
 
 
-def test_quick_has_the_same_keys_as_paper():
-    def keys(d, prefix=""):
-        for k, v in d.items():
-            yield prefix + k
-            if isinstance(v, dict):
-                yield from keys(v, prefix + k + ".")
+def test_quick_states_only_what_differs_from_paper():
+    """quick.yaml is paper.yaml plus its differences (base: paper): every key it names exists in
+    paper.yaml with another value, and everything else comes from paper.yaml."""
     import yaml
-    paper = yaml.safe_load((params.PARAMS_DIR / "paper.yaml").read_text())
-    quick = yaml.safe_load((params.PARAMS_DIR / "quick.yaml").read_text())
-    assert set(keys(paper)) == set(keys(quick))
+
+    def leaves(d, prefix=""):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                yield from leaves(v, prefix + k + ".")
+            else:
+                yield prefix + k, v
+    paper = dict(leaves(yaml.safe_load((params.PARAMS_DIR / "paper.yaml").read_text())))
+    quick = dict(leaves(yaml.safe_load((params.PARAMS_DIR / "quick.yaml").read_text())))
+    assert quick.pop("base") == "paper"
+    for k, v in quick.items():
+        assert k in paper and paper[k] != v, k
+    q, pp = params.load("quick"), params.load("paper")
+    assert q.profile == "quick" and q.sim.episodes == 6 and q.warp == pp.warp and q.tracking == pp.tracking
+    assert q.models == pp.models and q.train.lr == pp.train.lr and q.train.device == pp.train.device
+
+
+def test_a_params_file_can_state_only_its_differences(tmp_path):
+    (tmp_path / "mine.yaml").write_text("base: quick\nprofile: mine\ntrain:\n  epochs: 3\n")
+    m = params.load(tmp_path / "mine.yaml")
+    assert m.train.epochs == 3 and m.train.batch_size == 128 and m.sim.episodes == 6   # quick over paper
+    assert params.load(tmp_path / "mine.yaml", overrides={"sim.episodes": 4}).sim.episodes == 4
+    (tmp_path / "child.yaml").write_text("base: mine.yaml\nprofile: child\n")       # relative to the file
+    assert params.load(tmp_path / "child.yaml").train.epochs == 3
+    (tmp_path / "a.yaml").write_text("base: b.yaml\nprofile: a\n")
+    (tmp_path / "b.yaml").write_text("base: a.yaml\nprofile: b\n")
+    with pytest.raises(params.ParamsError, match="leads back to itself"):
+        params.load(tmp_path / "a.yaml")
+    (tmp_path / "c.yaml").write_text("base: nowhere.yaml\nprofile: c\n")
+    with pytest.raises(params.ParamsError, match="base nowhere.yaml: no such params file"):
+        params.load(tmp_path / "c.yaml")
+    (tmp_path / "d.yaml").write_text("base: paper\nprofile: d\ntrain:\n  epoch: 3\n")
+    with pytest.raises(params.ParamsError, match="train.epoch: unknown key"):
+        params.load(tmp_path / "d.yaml")
 
 
 BAD = [

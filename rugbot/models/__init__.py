@@ -11,7 +11,7 @@ from rugbot.models.conv1d import Conv1DClassifier, Conv1DNet
 from rugbot.models.logreg import LogRegClassifier
 from rugbot.models.lstm import LSTMClassifier, LSTMNet
 from rugbot.models.transformer import TransformerClassifier, TransformerNet
-from rugbot.params import MODELS
+from rugbot.params import MODELS, TrainParams
 from rugbot.train import TrainConfig, engine_options, resolve_device
 
 REGISTRY = {
@@ -64,7 +64,7 @@ def train_params(name: str, params) -> dict:
 
 
 def build(name: str, hyper: dict, train: dict | None = None, seed: int = 0, progress: bool = True,
-          threads: int | None = None, eval_batch_size: int = 8192):
+          threads: int | None = None, eval_batch_size: int = TrainParams().eval_batch_size):
     if name not in REGISTRY:
         raise KeyError(f"unknown model {name!r} (allowed: {', '.join(MODELS)})")
     if name in NEURAL:

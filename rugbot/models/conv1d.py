@@ -6,10 +6,13 @@ import torch
 from torch import nn
 
 from rugbot.train import TorchClassifier
+from rugbot.params import Conv1DParams
+
+_P = Conv1DParams()   # the defaults live in rugbot/params.py
 
 
 class Conv1DNet(nn.Module):
-    def __init__(self, n_features: int, n_classes: int = 7, channels: tuple[int, int] = (64, 128), kernel: int = 3):
+    def __init__(self, n_features: int, n_classes: int = 7, channels: tuple[int, int] = _P.channels, kernel: int = _P.kernel):
         super().__init__()
         c1, c2 = channels
         self.body = nn.Sequential(
@@ -24,7 +27,7 @@ class Conv1DNet(nn.Module):
 
 
 class Conv1DClassifier(TorchClassifier):
-    def __init__(self, channels: tuple[int, int] = (64, 128), kernel: int = 3, **kw):
+    def __init__(self, channels: tuple[int, int] = _P.channels, kernel: int = _P.kernel, **kw):
         super().__init__(**kw)
         self.channels, self.kernel = tuple(channels), kernel
 

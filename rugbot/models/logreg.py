@@ -14,11 +14,14 @@ from sklearn.linear_model import LogisticRegression
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import StandardScaler
 
+from rugbot.params import LogRegParams
 from rugbot.windows import Windows
+
+_P = LogRegParams()   # the defaults live in rugbot/params.py
 
 
 class LogRegClassifier:
-    def __init__(self, window: bool = False, C: float = 1.0, max_iter: int = 300, seed: int = 0, progress: bool = True):
+    def __init__(self, window: bool = False, C: float = _P.C, max_iter: int = _P.max_iter, seed: int = 0, progress: bool = True):
         self.window, self.C, self.max_iter, self.seed = window, C, max_iter, seed
         self.pipe = None
         self.history = None

@@ -6,10 +6,13 @@ import torch
 from torch import nn
 
 from rugbot.train import TorchClassifier
+from rugbot.params import LSTMParams
+
+_P = LSTMParams()   # the defaults live in rugbot/params.py
 
 
 class LSTMNet(nn.Module):
-    def __init__(self, n_features: int, n_classes: int = 7, hidden: int = 192, layers: int = 2):
+    def __init__(self, n_features: int, n_classes: int = 7, hidden: int = _P.hidden, layers: int = _P.layers):
         super().__init__()
         self.norm = nn.LayerNorm(n_features)
         self.lstm = nn.LSTM(n_features, hidden, num_layers=layers, batch_first=True)
@@ -21,7 +24,7 @@ class LSTMNet(nn.Module):
 
 
 class LSTMClassifier(TorchClassifier):
-    def __init__(self, hidden: int = 192, layers: int = 2, **kw):
+    def __init__(self, hidden: int = _P.hidden, layers: int = _P.layers, **kw):
         super().__init__(**kw)
         self.hidden, self.layers = hidden, layers
 

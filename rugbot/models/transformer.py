@@ -25,6 +25,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from rugbot.train import TorchClassifier, dropout_add, engine_options, relu_dropout
+from rugbot.params import TrainParams, TransformerParams, WindowParams
+
+_P, _T, _W = TransformerParams(), TrainParams(), WindowParams().width   # the defaults live in rugbot/params.py
 
 
 class EncoderLayer(nn.Module):
@@ -94,8 +97,8 @@ def sinusoidal(T: int, d: int) -> torch.Tensor:
 
 
 class TransformerNet(nn.Module):
-    def __init__(self, n_features: int, width: int, n_classes: int = 7, d_model: int = 128, layers: int = 2,
-                 heads: int = 4, ff: int = 256, dropout: float = 0.1, positional: str = "sinusoidal",
+    def __init__(self, n_features: int, width: int, n_classes: int = 7, d_model: int = _P.d_model, layers: int = _P.layers,
+                 heads: int = _P.heads, ff: int = _P.ff, dropout: float = _P.dropout, positional: str = _P.positional,
                  center_token_only: bool = False, attention: str = "sdpa"):
         super().__init__()
         self.k, self.center_token_only = width // 2, center_token_only
@@ -115,8 +118,9 @@ class TransformerNet(nn.Module):
 
 
 class TransformerClassifier(TorchClassifier):
-    def __init__(self, width: int = 11, d_model: int = 128, layers: int = 2, heads: int = 4, ff: int = 256,
-                 dropout: float = 0.1, positional: str = "sinusoidal", center_token_only: bool = False, **kw):
+    def __init__(self, width: int = _W, d_model: int = _P.d_model, layers: int = _P.layers, heads: int = _P.heads,
+                 ff: int = _P.ff, dropout: float = _P.dropout, positional: str = _P.positional,
+                 center_token_only: bool = _T.center_token_only, **kw):
         super().__init__(**kw)
         self.width, self.d_model, self.layers, self.heads, self.ff = width, d_model, layers, heads, ff
         self.dropout, self.positional, self.center_token_only = dropout, positional, center_token_only
