@@ -1,9 +1,10 @@
 """Progress a person can see.
 
-Interactively (Jupyter, a terminal) long work shows ``tqdm`` bars. During a paper run the
-runner sets ``RUGBOT_PROGRESS_LOG`` to a file: every section kernel and every pool worker
-inherits it, bars become plain lines (a saved bar never reads "0%" over a finished one), and
-each line is also appended to that file, which the runner echoes to the terminal as it grows.
+In a terminal long work shows ``tqdm`` bars; in a notebook it writes plain lines instead (a
+text bar saved in a notebook keeps its first frame, "0%", over the finished one). During a
+paper run the runner also sets ``RUGBOT_PROGRESS_LOG`` to a file: every section kernel and
+every pool worker inherits it, and each line is appended to that file too, which the runner
+echoes to the terminal as it grows.
 
 * :func:`note` -- one line: printed, and appended to the progress log when there is one.
 * :func:`bar` -- a ``tqdm`` bar, or in a paper run a :class:`LineBar` that notes its postfix
@@ -23,6 +24,18 @@ PROGRESS_ENV = "RUGBOT_PROGRESS_LOG"
 def headless() -> bool:
     """True inside a paper run (the runner named a progress log)."""
     return bool(os.environ.get(PROGRESS_ENV))
+
+
+def in_kernel() -> bool:
+    """True inside a Jupyter kernel (a notebook, interactive or run by papermill)."""
+    import sys
+    if "ipykernel" not in sys.modules:
+        return False
+    try:
+        from IPython import get_ipython
+        return getattr(get_ipython(), "kernel", None) is not None
+    except ImportError:
+        return False
 
 
 def note(line: str) -> None:
@@ -104,14 +117,16 @@ class LineBar:
 
 
 def bar(iterable=None, *, disable: bool = False, **kw):
-    """A progress bar: ``tqdm.auto`` interactively, a :class:`LineBar` in a paper run, none when disabled."""
+    """A progress bar: ``tqdm`` in a terminal; in a notebook or a paper run a :class:`LineBar`
+    (a text bar saved in a notebook keeps its first frame, "0%", over the finished one); none
+    when disabled."""
     from tqdm.auto import tqdm
 
     if disable:
         return tqdm(iterable, disable=True, **kw)
-    if headless():
+    if headless() or in_kernel():
         return LineBar(iterable, **kw)
-    return tqdm(iterable, **kw)
+    return tqdm(iterable, **{k: v for k, v in kw.items() if k not in ("every_s", "quiet_below_s")})
 
 
 class Tail(threading.Thread):

@@ -19,6 +19,7 @@ cores when ``workers`` is 1.
 from __future__ import annotations
 
 import hashlib
+import os
 import pickle
 import platform
 import time
@@ -266,9 +267,13 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
 _WORKER_TABLE: pd.DataFrame | None = None
 
 
-def _init_worker(frame_table: pd.DataFrame) -> None:
+def _init_worker(frame_table: pd.DataFrame, parent_pid: int | None = None) -> None:
     global _WORKER_TABLE
     import torch
+
+    from rugbot.workers import die_with_parent
+    if parent_pid is not None:
+        die_with_parent(parent_pid)              # a killed kernel leaves no worker training for nobody
     torch.set_num_threads(1)
     _WORKER_TABLE = frame_table
 
@@ -307,7 +312,7 @@ def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, 
                 done(k, by_key[k])
         else:
             with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
-                                     initializer=_init_worker, initargs=(frame_table,)) as ex:
+                                     initializer=_init_worker, initargs=(frame_table, os.getpid())) as ex:
                 # longest first, so a long run does not start last while the other cores idle
                 order = sorted(todo, key=lambda k: -cost[k])
                 futs = {ex.submit(_work, todo[k]): k for k in order}

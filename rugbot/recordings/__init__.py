@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
@@ -33,6 +34,7 @@ import numpy as np
 import pandas as pd
 
 from rugbot.cache import atomic_path, cache_dir, data_stage
+from rugbot.workers import die_with_parent
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.params import Params, stable_hash
 from rugbot.recordings.labels import LabelError, frame_labels, read_boundaries
@@ -209,7 +211,8 @@ def _clip_records(jobs: list[dict], todo: list[dict], pj: dict, workers: int, pr
             recs.append(_process(j, pj))
             bar.update()
     if workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn")) as ex:
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"),
+                                 initializer=die_with_parent, initargs=(os.getpid(),)) as ex:
             futs = [ex.submit(_process, j, pj) for j in todo]
             for f in as_completed(futs):
                 recs.append(f.result())

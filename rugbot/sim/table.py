@@ -51,8 +51,11 @@ def paths(params: Params) -> tuple[Path, Path]:
 _CTX = None
 
 
-def _init(params_json: str):
+def _init(params_json: str, parent_pid: int | None = None):
     global _CTX
+    if parent_pid is not None:
+        from rugbot.workers import die_with_parent
+        die_with_parent(parent_pid)
     os.environ.setdefault("MUJOCO_GL", "osmesa")
     from rugbot.sim.episode import Context
     _CTX = Context(Params.model_validate_json(params_json))
@@ -114,7 +117,7 @@ def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.Da
             bar.update()
     else:
         # spawn: a clean interpreter per worker (no inherited OpenGL or MuJoCo state)
-        with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=(pj,)) as pool:
+        with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=(pj, os.getpid())) as pool:
             for r in pool.imap(_episode, range(n), chunksize=1):
                 results.append(r)
                 bar.update()
