@@ -222,7 +222,17 @@ class TrainParams(_Section):
     batch_size: int = Field(512, ge=1, le=1_000_000)
     lr: float = Field(1e-3, gt=0, le=1)
     epochs: int = Field(12, ge=1, le=10_000)
-    seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1)
+    seeds: tuple[int, ...] = Field((0, 1, 2), min_length=1, max_length=100)
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds(cls, v):
+        if any(x < 0 or x > 2 ** 31 - 1 for x in v):
+            raise ValueError(f"seeds must be integers from 0 to 2^31-1 (got {list(v)})")
+        dup = sorted({x for x in v if v.count(x) > 1})
+        if dup:
+            raise ValueError(f"seed(s) {dup} listed twice (each seed is one run)")
+        return v
     precision: Literal["fp32", "bf16", "bf16_master"] = Field(
         "fp32", description="fp32 is the paper's; bf16 = per-op autocast; bf16_master = bf16 compute from fp32 master "
                             "weights cast once a step (named speed options, rugbot/train.py)")
@@ -248,20 +258,27 @@ class LogRegParams(_Section):
 
 
 class LSTMParams(_Section):
-    hidden: int = Field(192, ge=1)
-    layers: int = Field(2, ge=1)
+    hidden: int = Field(192, ge=1, le=8192)
+    layers: int = Field(2, ge=1, le=16)
 
 
 class Conv1DParams(_Section):
     channels: tuple[int, int] = (64, 128)
-    kernel: int = Field(3, ge=1)
+    kernel: int = Field(3, ge=1, le=51)
+
+    @field_validator("channels")
+    @classmethod
+    def _sizes(cls, v):
+        if not all(1 <= c <= 8192 for c in v):
+            raise ValueError(f"channels must be between 1 and 8192 (got {list(v)})")
+        return v
 
 
 class TransformerParams(_Section):
-    d_model: int = Field(128, ge=1)
-    layers: int = Field(2, ge=1)
-    heads: int = Field(4, ge=1)
-    ff: int = Field(256, ge=1)
+    d_model: int = Field(128, ge=1, le=8192)
+    layers: int = Field(2, ge=1, le=48)
+    heads: int = Field(4, ge=1, le=128)
+    ff: int = Field(256, ge=1, le=32768)
     dropout: float = Field(0.1, ge=0, lt=1, description="encoder dropout (PyTorch nn.TransformerEncoderLayer default; the paper names none)")
     positional: Literal["sinusoidal", "none"] = Field(
         "sinusoidal", description="position encoding added after the embedding (Vaswani et al. 2017: sinusoidal)")
@@ -285,9 +302,24 @@ REGIMES = ("mixed", "real_only", "synthetic_only")
 
 
 class ExperimentParams(_Section):
-    models: tuple[Literal[MODELS], ...] = MODELS
-    regimes: tuple[Literal[REGIMES], ...] = REGIMES
-    ablations: tuple[Literal[tuple(ABLATIONS)], ...] = tuple(ABLATIONS)
+    models: tuple[Literal[MODELS], ...] = Field(MODELS, min_length=1)
+    regimes: tuple[Literal[REGIMES], ...] = Field(REGIMES, min_length=1)
+    ablations: tuple[Literal[tuple(ABLATIONS)], ...] = Field(tuple(ABLATIONS), min_length=1)
+
+    @field_validator("models", "regimes", "ablations")
+    @classmethod
+    def _distinct(cls, v):
+        dup = sorted({x for x in v if v.count(x) > 1})
+        if dup:
+            raise ValueError(f"listed twice: {', '.join(dup)}")
+        return v
+
+    @model_validator(mode="after")
+    def _baseline_present(self):
+        if "full" not in self.ablations:
+            raise ValueError("ablations must include 'full' (every ablation is scored against it)")
+        return self
+
     executor: Literal["local", "dask"] = "local"
     dask_address: str | None = Field(None, description="scheduler address of an existing Dask cluster")
     dask_timeout_s: float = Field(10, gt=0, le=600, description="give up on a Dask scheduler that does not answer within this")
@@ -340,7 +372,7 @@ class VisionParams(_Section):
 
 
 class Params(_Section):
-    profile: str = Field(description="name of the profile this file describes")
+    profile: str = Field(description="name of the profile this file describes (letters, digits, _ . -)")
     seed: int = Field(0, ge=0, description="master seed for data generation")
     warp: WarpParams = WarpParams()
     sim: SimParams = SimParams()
@@ -355,6 +387,22 @@ class Params(_Section):
     # where these params came from (set by :func:`load`): a built-in profile file, and the overrides applied
     _builtin: bool = PrivateAttr(default=False)
     _overrides: dict = PrivateAttr(default_factory=dict)
+
+    @field_validator("profile")
+    @classmethod
+    def _profile_name(cls, v):
+        import re
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", v) or v in (".", ".."):
+            raise ValueError(f"must be a name of letters, digits, '_', '.' or '-' (it names out/<profile>/), not a path (got {v!r})")
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self):
+        """Values that are fine one by one but not together."""
+        if self.sim.knots_per_episode > self.warp.n_pairs:
+            raise ValueError(f"sim.knots_per_episode ({self.sim.knots_per_episode}) exceeds warp.n_pairs "
+                             f"({self.warp.n_pairs}): an episode ties its knots on consecutive pairs of one row")
+        return self
 
     def hash(self) -> str:
         """Stable hash of every value (used in the run record)."""
@@ -456,13 +504,42 @@ def _merge(base: dict, top: dict) -> dict:
     return out
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """YAML for params files: a key given twice is an error (PyYAML keeps the last one silently),
+    and ``1e-3`` is a float as in YAML 1.2 (PyYAML's YAML 1.1 rule wants ``1.0e-3``)."""
+
+
+def _no_duplicates(loader, node, deep=False):
+    seen = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {key!r} given twice (lines {seen[key] + 1} and {key_node.start_mark.line + 1})",
+                key_node.start_mark)
+        seen[key] = key_node.start_mark.line
+    return loader.construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _no_duplicates)
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    __import__("re").compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
+
+
 def _read_raw(p: Path, name: str, seen: tuple = ()) -> dict:
     """The file's mapping, with its ``base:`` (a profile or a file it states only differences
     from, e.g. ``quick.yaml``: ``base: paper``) merged underneath; one-line errors naming the file."""
     try:
-        raw = yaml.safe_load(p.read_text())
-    except (FileNotFoundError, IsADirectoryError):
+        raw = yaml.load(p.read_bytes().decode("utf-8-sig"), Loader=_StrictLoader)
+    except IsADirectoryError:
+        raise ParamsError(f"{name}: is a folder, not a params file") from None
+    except (FileNotFoundError, NotADirectoryError):
         raise ParamsError(f"{name}: no such params file (profiles: {', '.join(PROFILES)})") from None
+    except PermissionError:
+        raise ParamsError(f"{name}: not readable (permission denied)") from None
+    except UnicodeDecodeError as e:
+        raise ParamsError(f"{name}: not a text (UTF-8) params file (byte {e.start}: {e.reason})") from None
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f" line {mark.line + 1}" if mark else ""

@@ -80,6 +80,17 @@ BAD = [
     ("models:\n  transformer: {d_model: 130}\n", "models.transformer", "divisible by heads"),
     ("simm: {}\n", "simm", "unknown key (allowed: profile, seed, warp, sim"),
     ("train: [1\n", "line", "not valid YAML"),
+    # values fine one by one, not together, or absurd (issue 14)
+    ("sim:\n  knots_per_episode: 9\n", "(top level)", "sim.knots_per_episode (9) exceeds warp.n_pairs (8)"),
+    ("experiments:\n  models: []\n", "experiments.models", "at least 1 item"),
+    ("experiments:\n  regimes: []\n", "experiments.regimes", "at least 1 item"),
+    ("experiments:\n  models: [lstm, lstm]\n", "experiments.models", "listed twice: lstm"),
+    ("experiments:\n  ablations: [no_hook_pos]\n", "experiments", "must include 'full'"),
+    ("train:\n  seeds: [0, 0]\n", "train.seeds", "listed twice"),
+    ("train:\n  seeds: [-1, 2]\n", "train.seeds", "from 0 to 2^31-1"),
+    ("models:\n  lstm: {hidden: 1000000000}\n", "models.lstm.hidden", "less than or equal to 8192"),
+    ("models:\n  conv1d: {channels: [64, 100000]}\n", "models.conv1d.channels", "between 1 and 8192"),
+    ("train:\n  epochs: 3\n  epochs: 4\n", "line 4", "key 'epochs' given twice (lines 3 and 4)"),
 ]
 
 
@@ -93,6 +104,41 @@ def test_bad_values_are_refused_with_one_line(tmp_path, body, key, why):
     assert "\n" not in msg
     assert msg.startswith(f"{f}: {key}")
     assert why in msg
+
+
+@pytest.mark.parametrize("profile", ["params/x.yaml", "../up", "a b", "", "."])
+def test_a_profile_name_is_a_name_not_a_path(tmp_path, profile):
+    f = tmp_path / "p.yaml"
+    f.write_text(f"profile: {profile!r}\n")
+    with pytest.raises(ParamsError, match=r": profile: "):
+        params.load(f)
+
+
+def test_what_yaml_1_2_and_excel_write_is_read(tmp_path):
+    """1e-3 is a float (YAML 1.2; PyYAML's 1.1 rule made it a string) and a UTF-8 byte-order mark
+    (Excel's "CSV UTF-8", many Windows editors) is skipped."""
+    f = tmp_path / "p.yaml"
+    f.write_bytes(b"\xef\xbb\xbfbase: quick\nprofile: mine\ntrain:\n  lr: 1e-3\n  epochs: 3\n")
+    p = params.load(f)
+    assert p.train.lr == 0.001 and p.train.epochs == 3
+    f.write_text("profile: mine\ntrain:\n  lr: 5E-4\n")
+    assert params.load(f).train.lr == 0.0005
+
+
+@pytest.mark.parametrize("content, why", [(b"\x7fELF\x02\x01\x01\x00\xff\xfe\x00", "not a text (UTF-8) params file"),
+                                          ("profile: caf\xe9\n".encode("latin-1"), "not a text (UTF-8) params file"),
+                                          (None, "is a folder, not a params file")])
+def test_unreadable_params_files_give_one_line_and_exit_2(tmp_path, content, why):
+    f = tmp_path / "p.yaml"
+    if content is None:
+        f.mkdir()
+    else:
+        f.write_bytes(content)
+    with pytest.raises(ParamsError) as e:
+        params.load(f)
+    assert why in str(e.value) and str(f) in str(e.value)
+    r = subprocess.run([sys.executable, "-m", "rugbot.cli", "params", "check", str(f)], capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.strip().count("\n") == 0 and why in r.stderr and "Traceback" not in r.stderr
 
 
 def test_missing_file():
