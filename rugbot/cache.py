@@ -62,6 +62,29 @@ def rel(path: str | Path) -> str:
         return os.path.relpath(p.resolve(), REPO_ROOT.resolve())
 
 
+def check_output(out: str | Path, *inputs: str | Path | None, what: str = "output") -> Path:
+    """``out`` as a Path, refused (ValueError, one line) when it is empty, a folder, or one of
+    ``inputs`` -- the same file by path, symlink or hard link -- so no command overwrites what it reads."""
+    if out is None or not str(out).strip():
+        raise ValueError(f"{what}: empty path; name the file to write")
+    out = Path(out)
+    if out.is_dir():
+        raise ValueError(f"{what}: {out} is a folder; name the file to write")
+    for src in inputs:
+        if src is None or not isinstance(src, (str, os.PathLike)):
+            continue
+        src = Path(src)
+        same = out.resolve() == src.resolve()
+        if not same and out.exists() and src.exists():
+            try:
+                same = os.path.samefile(out, src)
+            except OSError:
+                pass
+        if same:
+            raise ValueError(f"{what}: {out} is one of the inputs ({src}); writing it would destroy that input")
+    return out
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path):
     """Yield a temporary path beside ``path``; on success rename it into place, else delete it.

@@ -2,6 +2,7 @@
 
     rugbot params check FILE                      exit 0 when valid, 2 with a one-line reason
     rugbot track VIDEO --calib FILE --out OUT.parquet [--params FILE]
+                                                  exit 0 tracked, 2 bad input, 3 coverage below the threshold
     rugbot status [OUTPUT_DIR]                    are figures/ (or OUTPUT_DIR) current for this code? exit 0 yes, 1 no
 """
 from __future__ import annotations
@@ -31,7 +32,14 @@ def _track(args) -> int:
     except (params.ParamsError, ValueError, OSError) as e:
         print(f"rugbot track: {e}", file=sys.stderr)
         return 2
-    print(f"{args.video}: {len(df)} frames tracked -> {args.out}")
+    c = df.attrs.get("coverage", {})
+    split = ", ".join(f"{k} {100 * c.get(k, 0):.1f}%" for k in ("aruco", "tape", "interp", "untracked"))
+    cov, thr = c.get("coverage", 0.0), p.tracking.coverage_threshold
+    print(f"{args.video}: {len(df)} frames -> {args.out}; coverage {100 * cov:.1f}% ({split})")
+    if cov < thr:   # the track is written, but it is not usable: say so and fail, so a script notices
+        print(f"rugbot track: {args.video}: coverage {100 * cov:.1f}% is below tracking.coverage_threshold "
+              f"{100 * thr:.0f}%: the recordings pipeline would exclude this clip (exit 3)", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -136,6 +136,44 @@ def test_rugbot_track_command_line(short_video, calib_path, tmp_path):
     assert len(pd.read_parquet(out)) == 16
 
 
+def test_rugbot_track_reports_coverage_and_fails_a_video_with_nothing_in_it(short_video, calib_path, tmp_path, capsys):
+    from rugbot import cli
+    assert cli.main(["track", str(short_video), "--calib", str(calib_path), "--out", str(tmp_path / "ok.parquet"),
+                     "--params", "quick"]) == 0
+    assert "coverage 100.0% (aruco 75.0%, tape 25.0%, interp 0.0%, untracked 0.0%)" in capsys.readouterr().out
+    for name, frames in (("blank.mp4", [np.full((480, 640, 3), 90, np.uint8)] * 8),           # no markers, no tape
+                         ("still.mp4", [cv2.imread(str(_still_png(tmp_path)))] * 1)):            # one image as a video
+        v = tmp_path / name
+        _write_video(v, frames)
+        rc = cli.main(["track", str(v), "--calib", str(calib_path), "--out", str(tmp_path / f"{name}.parquet"), "--params", "quick"])
+        out, err = capsys.readouterr()
+        assert rc == 3 and "coverage 0.0%" in out and "below tracking.coverage_threshold 80%" in err, (name, out, err)
+
+
+def _still_png(tmp_path):
+    p = tmp_path / "still.png"
+    cv2.imwrite(str(p), np.full((480, 640, 3), 200, np.uint8))
+    return p
+
+
+def test_rugbot_track_never_overwrites_its_inputs(short_video, calib_path, tmp_path, capsys):
+    """--out naming the video or the calibration (directly, through a symlink or a hard link),
+    an empty --out or a folder: exit 2 with one line, and every input byte for byte as it was."""
+    import shutil
+    from rugbot import cli
+    video, calib = tmp_path / "clip.mp4", tmp_path / "calib.json"
+    shutil.copy(short_video, video)
+    shutil.copy(calib_path, calib)
+    before = {p: p.read_bytes() for p in (video, calib)}
+    (tmp_path / "link.mp4").symlink_to(video)
+    os.link(calib, tmp_path / "hard.json")
+    for out in (video, calib, tmp_path / "link.mp4", tmp_path / "hard.json", "", tmp_path):
+        rc = cli.main(["track", str(video), "--calib", str(calib), "--out", str(out), "--params", "quick"])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and "track output" in err, (out, err)
+    assert all(p.read_bytes() == b for p, b in before.items())
+
+
 def test_bad_videos_give_one_line_errors_naming_the_file(short_video, calib_path, tmp_path):
     junk = tmp_path / "junk.mp4"
     junk.write_bytes(os.urandom(4096))

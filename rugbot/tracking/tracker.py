@@ -243,8 +243,11 @@ def track_video(video_path, calib_path, out_path=None, tracking_params: Tracking
     Raises TrackError / CalibrationError with one line naming the file. The returned frame has
     TRACK_COLUMNS; ``df.attrs["coverage"]`` holds :func:`coverage` of the clip.
     """
-    from rugbot.cache import atomic_path
+    from rugbot.cache import atomic_path, check_output
 
+    if out_path is not None:       # before any work: the output must not be the video or the calibration
+        out_path = check_output(out_path, video_path, None if isinstance(calib_path, Calibration) else calib_path,
+                                what="track output")
     calib = calib_path if isinstance(calib_path, Calibration) else load_calibration(calib_path)
     _, w, h, _ = video_info(video_path)
     calib.check_video(video_path, w, h)
