@@ -49,6 +49,7 @@ recordings:                 # §3.2
   frames_per_clip: 335     # surrogate: a clip holds as many whole knots as fit
   width: 640                # 640x480: the 18 mm markers get ~29 px (at 320x240 ~14 px, too few when tilted)
   height: 480
+  labels_fsm: warn          # boundary rows in an order the FSM forbids: warn (naming the rows), refuse, ignore
   surrogate:                # the demonstrator's behaviour; reasons in rugbot/params.py and surrogate.py
     workers: 2
     tempo_sigma: 0.12

@@ -158,6 +158,8 @@ class RecordingsParams(_Section):
     width: int = Field(640, ge=64, le=4096, description="surrogate render width; 640 px gives the 18 mm markers ~29 px, 320 px only ~14 px (too few to decode when tilted)")
     height: int = Field(480, ge=64, le=4096)
     surrogate: SurrogateParams = SurrogateParams()
+    labels_fsm: Literal["warn", "refuse", "ignore"] = Field(
+        "warn", description="boundary rows in an order the FSM of Figure 3 forbids: warn naming the rows, refuse the clip, or ignore")
 
     @model_validator(mode="after")
     def _split_adds_up(self):

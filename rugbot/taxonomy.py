@@ -64,7 +64,7 @@ KNOT_CYCLE: tuple[SubAction, ...] = (
 def label_of(name_or_abbrev: str) -> SubAction:
     """``"LOOP_R"``, ``"loop_r"``, ``"LR"`` or ``"1"`` -> SubAction.LOOP_R; ValueError otherwise."""
     s = str(name_or_abbrev).strip().upper().replace("-", "_").replace(" ", "_")
-    if s.isdigit() and int(s) < N_CLASSES:
+    if s.isascii() and s.isdigit() and int(s) < N_CLASSES:
         return SubAction(int(s))
     for c in CLASSES:
         if s in (c.name, c.abbrev):

@@ -46,7 +46,11 @@ def test_boundary_file_round_trip(tmp_path):
     ("c,0,9,GRASP\nc,10,19,KNOT\n", 20, "row 2: unknown label 'KNOT'"),
     ("c,0,9,GRASP\nc,10,25,LOOP_R\n", 20, "row 2: end_frame 25 is past the clip end (the clip has 20 frames"),
     ("c,0,9,GRASP\nc,10,15,LOOP_R\n", 20, "row 2: gap: frames 16..19 at the clip end"),
-    ("c,0,x,GRASP\n", 20, "row 1: start_frame/end_frame must be integers"),
+    ("c,0,x,GRASP\n", 20, "row 1: start_frame/end_frame must be plain integers"),
+    ("c,0,1_9,GRASP\n", 20, "row 1: start_frame/end_frame must be plain integers 0-9 (got '0', '1_9')"),
+    ("c,0,\u0661\u0669,GRASP\n", 20, "row 1: start_frame/end_frame must be plain integers"),     # Arabic-Indic 19
+    ("c,0,+19,GRASP\n", 20, "row 1: start_frame/end_frame must be plain integers"),
+    ("c,0,19,\u0661\n", 20, "row 1: unknown label"),                                            # a non-ASCII 1
     ("c,0,9\n", 20, "row 1: expected 4 fields"),
     ("c,9,3,GRASP\n", 20, "row 1: need 0 <= start_frame <= end_frame"),
     ("other,0,19,GRASP\n", 20, "row 1: clip 'other' does not match the video 'c'"),
@@ -56,6 +60,29 @@ def test_label_loader_refuses_each_malformed_case_naming_file_and_row(tmp_path, 
     with pytest.raises(LabelError) as e:
         read_boundaries(f, n_frames=n, clip="c")
     assert str(e.value).startswith(str(f)) and msg in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
+def test_label_files_with_a_byte_order_mark_are_read(tmp_path):
+    f = tmp_path / "c.labels.csv"           # Excel's "CSV UTF-8" writes EF BB BF first
+    f.write_bytes(b"\xef\xbb\xbfclip,start_frame,end_frame,label\r\nc,0,9,GRASP\r\nc,10,19,LOOP_R\r\n")
+    assert read_boundaries(f, n_frames=20, clip="c") == [(0, 9, 0), (10, 19, 1)]
+
+
+def test_an_order_the_fsm_forbids_is_warned_naming_the_rows_or_refused(tmp_path, caplog):
+    f = _file(tmp_path, "c,0,9,GRASP\nc,10,19,LOOP_L\nc,20,29,PULL\nc,30,39,GRASP\n")
+    with caplog.at_level("WARNING"):
+        rows = read_boundaries(f, n_frames=40, clip="c")
+    assert len(rows) == 4
+    msgs = [r.getMessage() for r in caplog.records]
+    assert any("rows 1-2: GRASP then LOOP_L is not a transition of the FSM" in m for m in msgs), msgs
+    assert any("rows 3-4: PULL then GRASP" in m for m in msgs) and len(msgs) == 2
+    with pytest.raises(LabelError, match=r"rows 1-2: GRASP then LOOP_L"):
+        read_boundaries(f, n_frames=40, clip="c", fsm="refuse")
+    caplog.clear()
+    ok = _file(tmp_path, "c,0,9,BEAT\nc,10,19,RESET\nc,20,29,GRASP\nc,30,39,LOOP_R\nc,40,45,LOOP_R\n", "ok.csv")
+    with caplog.at_level("WARNING"):
+        read_boundaries(ok, n_frames=46, clip="c", fsm="refuse")       # allowed, a redone loop included
+    assert not caplog.records
 
 
 def test_label_loader_refuses_missing_empty_and_bad_header(tmp_path):

@@ -167,7 +167,7 @@ def _process(job: dict, p_json: dict) -> dict:
         cov = coverage(df["source"].astype(str))
         rec.update(frames=int(len(df)), aruco=cov["aruco"], tape=cov["tape"], interp=cov["interp"],
                    untracked=cov["untracked"], coverage=cov["coverage"], track=str(out))
-        read_boundaries(job["labels"], n_frames=len(df), clip=job["clip"])
+        read_boundaries(job["labels"], n_frames=len(df), clip=job["clip"], fsm=p.recordings.labels_fsm)
         if cov["coverage"] < p.tracking.coverage_threshold:
             rec["reason"] = f"coverage {100 * cov['coverage']:.1f}% < {100 * p.tracking.coverage_threshold:.0f}%"
         else:
@@ -276,7 +276,7 @@ def _build_frame_table(p: Params, use: pd.DataFrame, cl: pd.DataFrame, path: Pat
     parts = []
     for r in use.itertuples():
         tr = pd.read_parquet(r.track)
-        lab = frame_labels(read_boundaries(r.labels, n_frames=len(tr), clip=r.clip))
+        lab = frame_labels(read_boundaries(r.labels, n_frames=len(tr), clip=r.clip, fsm="ignore"))   # warned at clips()
         f = (features_with_orientation if p.tracking.orientation_from_aruco else features_from_track)(tr, warp)
         d = pd.DataFrame(f, columns=list(FEATURE_NAMES))
         d.insert(0, "label", lab.astype(np.int64))

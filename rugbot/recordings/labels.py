@@ -10,17 +10,25 @@ Format (``<clip>.labels.csv``; header required; frames are 0-based and ``end_fra
 must tile the clip exactly: the first starts at frame 0, each starts one frame after the
 previous one ends, the last ends at the clip's last frame. Two consecutive rows may carry the
 same label (a loop tied twice). The loader refuses anything else with one line naming the file
-and the row (row 1 is the first row after the header).
+and the row (row 1 is the first row after the header). Frames are plain ASCII integers (``1_0``
+and non-ASCII digits are refused); a UTF-8 byte-order mark (Excel's "CSV UTF-8") is skipped.
+Consecutive labels that the FSM of Figure 3 does not allow (``LOOP_L`` then ``GRASP``) are
+warned about, naming the rows, or refused with ``fsm="refuse"`` (``recordings.labels_fsm``).
 """
 from __future__ import annotations
 
 import csv
+import logging
+import re
 from pathlib import Path
 
 import numpy as np
 
 from rugbot.cache import atomic_path
-from rugbot.taxonomy import NAMES, label_of
+from rugbot.taxonomy import NAMES, is_allowed, label_of
+
+log = logging.getLogger(__name__)
+_INT = re.compile(r"[0-9]+")   # ASCII digits only: int() also takes '1_0' and other scripts' digits
 
 COLUMNS = ("clip", "start_frame", "end_frame", "label")
 
@@ -29,11 +37,17 @@ class LabelError(ValueError):
     """A boundary file that cannot be used; ``str()`` names the file and the row."""
 
 
-def read_boundaries(path: str | Path, n_frames: int | None = None, clip: str | None = None) -> list[tuple[int, int, int]]:
-    """Load and check one boundary file -> [(start, end, label id), ...] covering frames 0..n_frames-1."""
+def read_boundaries(path: str | Path, n_frames: int | None = None, clip: str | None = None,
+                    fsm: str = "warn") -> list[tuple[int, int, int]]:
+    """Load and check one boundary file -> [(start, end, label id), ...] covering frames 0..n_frames-1.
+
+    ``fsm``: ``"warn"`` logs one line per transition the FSM forbids, ``"refuse"`` raises, ``"ignore"``.
+    """
+    if fsm not in ("warn", "refuse", "ignore"):
+        raise ValueError(f"fsm: {fsm!r} is not one of warn, refuse, ignore")
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise LabelError(f"{path}: boundary file not found") from None
     except (OSError, UnicodeDecodeError) as e:
@@ -53,11 +67,12 @@ def read_boundaries(path: str | Path, n_frames: int | None = None, clip: str | N
         name, s, e, lab = (x.strip() for x in rec)
         if clip is not None and name != clip:
             raise LabelError(f"{where}: clip {name!r} does not match the video {clip!r}")
+        if not (_INT.fullmatch(s) and _INT.fullmatch(e)):
+            raise LabelError(f"{where}: start_frame/end_frame must be plain integers 0-9 (got {rec[1]!r}, {rec[2]!r})")
+        s, e = int(s), int(e)
         try:
-            s, e = int(s), int(e)
-        except ValueError:
-            raise LabelError(f"{where}: start_frame/end_frame must be integers (got {rec[1]!r}, {rec[2]!r})") from None
-        try:
+            if lab.isdigit() and not _INT.fullmatch(lab):
+                raise ValueError(lab)
             lab = int(label_of(lab))
         except ValueError:
             raise LabelError(f"{where}: unknown label {lab!r} (allowed: {', '.join(NAMES)})") from None
@@ -78,6 +93,14 @@ def read_boundaries(path: str | Path, n_frames: int | None = None, clip: str | N
         raise LabelError(f"{path}: no rows after the header")
     if n_frames is not None and rows[-1][1] != n_frames - 1:
         raise LabelError(f"{path}: row {len(rows)}: gap: frames {rows[-1][1] + 1}..{n_frames - 1} at the clip end have no label")
+    if fsm != "ignore":
+        bad = [(i, a, b) for i, ((_, _, a), (_, _, b)) in enumerate(zip(rows, rows[1:]), start=1) if not is_allowed(a, b)]
+        for i, a, b in bad:
+            msg = (f"{path}: rows {i}-{i + 1}: {NAMES[a]} then {NAMES[b]} is not a transition of the FSM "
+                   f"(Figure 3; frame {rows[i][0]})")
+            if fsm == "refuse":
+                raise LabelError(msg)
+            log.warning(msg)
     return rows
 
 
