@@ -16,14 +16,17 @@ default; ``--profile quick`` uses the project's frame table instead.
 
     .venv/bin/python benchmarks/train_throughput.py            # 79 s on 2 idle cores (AMD EPYC, avx512_bf16)
 
-Measured here (2 cores, nearly idle): reference 2,969 windows/s; engine fp32 1.06x, bf16 1.40x,
-centre-token-only 1.56x, bf16+centre 1.93x, fp32 one-run-per-core 1.26x, bf16+centre
-one-run-per-core 2.33x (RESULT ratio=2.33), every option within the seed spread of fp32.
+Measured here (2 cores, idle; 106 s): reference 3,034 windows/s; engine fp32 1.10x, bf16 1.33x,
+centre-token-only 1.62x, bf16+centre 1.82x, + bf16 master weights cast once 1.79x, + packed-bit
+dropout 2.93x, + matmul attention ("fast", the paper profile's path) 3.33x; one run per core:
+fp32 1.40x, bf16+centre 1.86x, fast 2.88x. The fast path against today's bf16+centre:
+vs_bf16_centre=1.55 in total (one run per core, both cores), 1.77 per CPU-second of one run --
+short of the 2.0 asked. Every option within the seed spread of fp32 (F1 0.610 fp32, 0.615 fast).
+The two cores contend hard: one step of one run takes 1.4-2x longer while a second run trains.
 """
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time

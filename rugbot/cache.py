@@ -2,7 +2,9 @@
 
 * cache: ``RUGBOT_CACHE`` or ``<repo>/.cache``. Every entry is keyed by a hash of exactly the
   inputs it depends on, and written atomically (temp file in the same folder, then rename),
-  so a killed run never leaves a half-written entry.
+  so a killed run never leaves a half-written entry. A relative ``RUGBOT_CACHE`` or
+  ``RUGBOT_OUT`` is taken from the repository root (one rule for both); one naming a file is
+  refused in one line (:class:`PlaceError`).
 * output: ``RUGBOT_OUT`` or ``<repo>/figures`` -- tables and figures. The quick profile and the
   tests write elsewhere, so they never overwrite the committed paper-profile figures.
 """
@@ -21,10 +23,37 @@ _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-def cache_dir(*parts: str) -> Path:
-    d = Path(os.environ.get("RUGBOT_CACHE", REPO_ROOT / ".cache")).joinpath(*parts)
-    d.mkdir(parents=True, exist_ok=True)
+class PlaceError(OSError):
+    """The cache or output folder cannot be used (``str()`` is one line naming it)."""
+
+
+def _env_dir(var: str, default: Path) -> Path:
+    """``$var`` as a folder -- relative to the repository root, as both RUGBOT_CACHE and RUGBOT_OUT are -- or ``default``."""
+    v = os.environ.get(var)
+    if v is None or not v.strip():
+        return default
+    d = Path(v).expanduser()
+    return d if d.is_absolute() else REPO_ROOT / d
+
+
+def _make(d: Path, what: str) -> Path:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise PlaceError(f"{what}: {d} exists and is not a folder") from None
+    except OSError as e:
+        raise PlaceError(f"{what}: cannot create {d} ({e.strerror or e})") from None
+    if not d.is_dir():
+        raise PlaceError(f"{what}: {d} exists and is not a folder")
     return d
+
+
+def cache_dir(*parts: str) -> Path:
+    """``RUGBOT_CACHE`` (relative paths from the repository root) or ``<repo>/.cache``, joined with ``parts``."""
+    base = _env_dir("RUGBOT_CACHE", REPO_ROOT / ".cache")
+    if base.exists() and not base.is_dir():
+        raise PlaceError(f"cache (RUGBOT_CACHE): {base} exists and is not a folder")
+    return _make(base.joinpath(*parts), "cache (RUGBOT_CACHE)")
 
 
 def out_dir(profile=None) -> Path:
@@ -37,17 +66,13 @@ def out_dir(profile=None) -> Path:
     """
     if profile is not None and not isinstance(profile, str):
         profile = profile.run_name
-    env = os.environ.get("RUGBOT_OUT")
-    if env:
-        d = Path(env)
-        if not d.is_absolute():
-            d = REPO_ROOT / d
+    if os.environ.get("RUGBOT_OUT", "").strip():
+        d = _env_dir("RUGBOT_OUT", REPO_ROOT / "figures")
     elif profile in (None, "paper"):
         d = REPO_ROOT / "figures"
     else:
         d = REPO_ROOT / "out" / profile
-    d.mkdir(parents=True, exist_ok=True)
-    return d
+    return _make(d, "output folder (RUGBOT_OUT)" if os.environ.get("RUGBOT_OUT") else "output folder")
 
 
 def rel(path: str | Path) -> str:

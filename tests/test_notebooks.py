@@ -261,3 +261,26 @@ def test_progress_lines_in_a_paper_run(tmp_path, monkeypatch, capsys):
     assert len(got) == 2 and got[1].startswith("iter: done, 3/3")
     assert "demo: 4/4" in capsys.readouterr().out        # printed too (the notebook keeps it)
     assert progress.bar(range(2), disable=True).disable  # disabled: a silent tqdm
+
+
+def test_cache_and_output_folders_follow_one_rule_and_refuse_a_file(tmp_path, monkeypatch):
+    from rugbot.cache import PlaceError, cache_dir, out_dir
+    from rugbot.params import REPO_ROOT
+    monkeypatch.chdir(tmp_path)                       # relative paths: from the repository, not the cwd
+    rel_cache = f"out/test-rel-cache-{tmp_path.name}"
+    monkeypatch.setenv("RUGBOT_CACHE", rel_cache)
+    monkeypatch.setenv("RUGBOT_OUT", rel_cache + "-out")
+    try:
+        assert cache_dir("runs") == REPO_ROOT / rel_cache / "runs" and out_dir("quick") == REPO_ROOT / (rel_cache + "-out")
+    finally:
+        import shutil
+        shutil.rmtree(REPO_ROOT / rel_cache, ignore_errors=True)
+        shutil.rmtree(REPO_ROOT / (rel_cache + "-out"), ignore_errors=True)
+    f = tmp_path / "a-file"
+    f.write_text("x")
+    monkeypatch.setenv("RUGBOT_CACHE", str(f))
+    with pytest.raises(PlaceError, match=r"^cache \(RUGBOT_CACHE\): .*a-file exists and is not a folder$"):
+        cache_dir("runs")
+    monkeypatch.setenv("RUGBOT_OUT", str(f))
+    with pytest.raises(PlaceError, match=r"^output folder \(RUGBOT_OUT\): .*a-file exists and is not a folder$"):
+        out_dir("quick")
