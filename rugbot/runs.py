@@ -1,5 +1,6 @@
 """The run store: every training run is a :class:`RunSpec` with a stable hash, and its
-:class:`RunResult` is cached atomically under ``cache_dir("runs")/<hash>.pkl``.
+:class:`RunResult` is cached atomically under ``cache_dir("runs")/<hash>.npz`` (arrays and JSON, no
+pickle; each entry carries its key and a SHA-256 of its payload, checked on every read).
 
 A spec holds exactly what the result depends on: the model and its own hyper-parameters, the
 training values it uses (none for logistic regression), the regime, the feature ablation, the
@@ -19,8 +20,8 @@ cores when ``workers`` is 1.
 from __future__ import annotations
 
 import hashlib
+import json
 import os
-import pickle
 import platform
 import time
 import weakref
@@ -40,7 +41,7 @@ from rugbot.params import MODELS, REGIMES, Params, TrainParams, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
 from rugbot.windows import from_frame_table
 
-STORE_VERSION = 1   # bump when the meaning of a stored result changes
+STORE_VERSION = 2   # bump when the meaning of a stored result changes (2: checked .npz, no pickle)
 
 
 # ------------------------------------------------------------------------------------------
@@ -193,26 +194,87 @@ def _versions() -> dict:
 
 
 def store_path(key: str) -> Path:
-    return cache_dir("runs") / f"{key}.pkl"
+    return cache_dir("runs") / f"{key}.npz"
+
+
+_ARRAYS = ("y_true", "y_pred", "proba", "clips")
+_META = ("spec", "key", "train_windows", "test", "val", "history", "wall_s", "versions", "created")
+
+
+def _digest(meta: str, arrays: dict[str, np.ndarray]) -> str:
+    """SHA-256 over the metadata and every array (dtype, shape, bytes): what the entry claims to hold."""
+    h = hashlib.sha256(meta.encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _quarantine(p: Path, why: str) -> None:
+    """Move a bad entry aside (never used again, kept for a look) and say so in one line."""
+    import logging
+    bad = p.with_name(p.name + f".bad-{time.strftime('%Y%m%dT%H%M%S')}")
+    try:
+        os.replace(p, bad)
+        where = f"moved to {bad.name}"
+    except OSError:
+        where = "could not be moved aside"
+    logging.getLogger(__name__).warning("run store: %s: %s; %s, the run is recomputed", p, why, where)
 
 
 def load(spec: RunSpec) -> RunResult | None:
-    """The cached result of ``spec``, or None."""
+    """The stored result of ``spec``, or None (not stored, or stored but broken: then it is moved
+    aside with a one-line warning, and the caller recomputes it).
+
+    An entry is an ``.npz`` read with ``allow_pickle=False`` -- plain arrays and JSON, so a store
+    from anyone else cannot run code on load -- and it is used only when it says it is this
+    spec's result (its key) and its payload matches its SHA-256.
+    """
     p = store_path(spec.key)
     if not p.exists():
         return None
-    with open(p, "rb") as f:
-        r = pickle.load(f)
+    try:
+        with np.load(p, allow_pickle=False) as z:
+            meta_s = str(z["meta"])
+            arrays = {k: z[k] for k in _ARRAYS}
+            state = z["state"].tobytes()
+            stored = str(z["sha256"])
+        arrays["state"] = np.frombuffer(state, np.uint8)
+        if _digest(meta_s, arrays) != stored:
+            _quarantine(p, "checksum mismatch (the file was changed or cut short after it was written)")
+            return None
+        meta = json.loads(meta_s)
+    except Exception as e:  # truncated zip, missing member, bad JSON: all the same to the caller
+        _quarantine(p, f"unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''})")
+        return None
+    if meta.get("key") != spec.key:
+        _quarantine(p, f"holds run {meta.get('key')!r}, not {spec.key!r} (copied onto another run's name?)")
+        return None
+    r = RunResult(**{k: meta[k] for k in _META}, **{k: arrays[k] for k in _ARRAYS}, state=state)
     r.cached = True
     return r
 
 
 def save(result: RunResult) -> Path:
+    """Write ``result`` atomically as a checked ``.npz`` (see :func:`load`)."""
     p = store_path(result.key)
+    meta = json.dumps({k: getattr(result, k) for k in _META}, sort_keys=True, default=_json_default)
+    arrays = {k: np.asarray(getattr(result, k)) for k in _ARRAYS}
+    arrays["clips"] = arrays["clips"].astype(str)
+    arrays["state"] = np.frombuffer(result.state, np.uint8)
     with atomic_path(p) as tmp:
         with open(tmp, "wb") as f:
-            pickle.dump(result, f, protocol=pickle.HIGHEST_PROTOCOL)
+            np.savez(f, meta=np.array(meta), sha256=np.array(_digest(meta, arrays)), **arrays)
     return p
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"run store: {type(o).__name__} is not JSON")
 
 
 # ------------------------------------------------------------------------------------------

@@ -38,7 +38,7 @@ def test_shared_runs_are_trained_once(store, table):
     for s in grid.SECTIONS:
         trained += sum(not r.cached for r in grid.run_section(p, table, s, progress=False).values())
     assert trained == len(distinct)
-    assert len(list((store / "runs").glob("*.pkl"))) == len(distinct)
+    assert len(list((store / "runs").glob("*.npz"))) == len(distinct)
     again = sum(not r.cached for s in grid.SECTIONS for r in grid.run_section(p, table, s, progress=False).values())
     assert again == 0
 
@@ -54,7 +54,7 @@ def test_dask_local_cluster_gives_the_same_results_as_local(tmp_path, monkeypatc
     assert [r.key for r in remote] == [r.key for r in local]
     for a, b in zip(local, remote):
         assert not b.cached and np.array_equal(a.y_pred, b.y_pred) and a.macro_f1 == b.macro_f1
-    assert len(list((tmp_path / "dask" / "runs").glob("*.pkl"))) == 3   # results kept in the local store
+    assert len(list((tmp_path / "dask" / "runs").glob("*.npz"))) == 3   # results kept in the local store
 
 
 def test_unreachable_dask_scheduler_fails_fast_naming_it(store, table):

@@ -1,5 +1,7 @@
 """Run store and regimes: cached results come back without retraining, a changed parameter
 reruns only what depends on it, bad input is refused before training, notebook 04 runs."""
+import os
+
 import numpy as np
 import pytest
 
@@ -154,3 +156,51 @@ def test_labels_follow_the_window_width(store, table):
     kin = t2[t2["Group"] == "Kinematic (Group A)"]
     assert list(kin["Model"]) == ["LogReg (per-frame)", "LogReg (window-7)"]
     assert list(kin["Input"]) == ["13-d", "91-d"]
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "garbage", "empty", "other_run"])
+def test_a_broken_or_misplaced_store_entry_is_never_used_but_recomputed(store, table, damage, caplog):
+    p = quick()
+    spec = runs.make_spec(p, table, "logreg_frame")
+    good = runs.run(spec, table, progress=False)
+    path = runs.store_path(spec.key)
+    blob = path.read_bytes()
+    if damage == "truncate":
+        path.write_bytes(blob[: len(blob) // 2])
+    elif damage == "flip":                       # one byte of the payload changed, the zip still readable
+        other = runs.run(runs.make_spec(p, table, "logreg_frame", seed=1), table, progress=False)
+        import zipfile
+        with zipfile.ZipFile(path) as z:
+            members = {n: z.read(n) for n in z.namelist()}
+        members["y_pred.npy"] = members["y_pred.npy"][:-1] + bytes([members["y_pred.npy"][-1] ^ 1])
+        with zipfile.ZipFile(path, "w") as z:
+            for n, b in members.items():
+                z.writestr(n, b)
+        del other
+    elif damage == "garbage":
+        path.write_bytes(os.urandom(2000))
+    elif damage == "empty":
+        path.write_bytes(b"")
+    else:                                        # another run's entry copied onto this run's name
+        other_spec = runs.make_spec(p, table, "logreg_window")
+        runs.run(other_spec, table, progress=False)
+        path.write_bytes(runs.store_path(other_spec.key).read_bytes())
+    with caplog.at_level("WARNING"):
+        assert runs.load(spec) is None                           # never used ...
+    msg = " ".join(r.getMessage() for r in caplog.records)
+    assert str(path) in msg and "recomputed" in msg, msg         # ... named in one line ...
+    assert list(path.parent.glob(path.name + ".bad-*"))          # ... moved aside, not deleted
+    again = runs.run(spec, table, progress=False)                # ... and recomputed
+    assert not again.cached and np.array_equal(again.y_pred, good.y_pred)
+    assert runs.load(spec) is not None and runs.load(spec).cached
+
+
+def test_the_run_store_never_unpickles(store, table, monkeypatch):
+    import pickle
+    p = quick()
+    spec = runs.make_spec(p, table, "conv1d")
+    runs.run(spec, table, progress=False, threads=1)
+    monkeypatch.setattr(pickle, "load", lambda *a, **k: pytest.fail("the run store unpickled"))
+    monkeypatch.setattr(pickle, "loads", lambda *a, **k: pytest.fail("the run store unpickled"))
+    r = runs.load(spec)
+    assert r.cached and r.model() is not None

@@ -5,7 +5,6 @@ n x 143 float32, ~170 MB at paper scale)."""
 from __future__ import annotations
 
 import io
-import pickle
 import warnings
 
 import numpy as np
@@ -48,9 +47,27 @@ class LogRegClassifier:
     def predict(self, windows: Windows) -> np.ndarray:
         return self.pipe.predict(self._x(windows))
 
+    # The fitted state as plain arrays in an .npz (no pickle: loading a stored run never runs code)
+    _SCALER = ("mean_", "var_", "scale_", "n_samples_seen_")
+    _LR = ("coef_", "intercept_", "classes_", "n_iter_")
+
     def state_bytes(self) -> bytes:
-        return pickle.dumps(self.pipe)
+        sc, lr = self.pipe[0], self.pipe[-1]
+        arrays = {f"scaler.{a}": np.asarray(getattr(sc, a)) for a in self._SCALER}
+        arrays |= {f"lr.{a}": np.asarray(getattr(lr, a)) for a in self._LR}
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return buf.getvalue()
 
     def load_state_bytes(self, blob: bytes, n_features: int) -> "LogRegClassifier":
-        self.pipe = pickle.load(io.BytesIO(blob))
+        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+            sc = StandardScaler()
+            lr = LogisticRegression(C=self.C, class_weight="balanced", max_iter=self.max_iter, random_state=self.seed)
+            for a in self._SCALER:
+                v = z[f"scaler.{a}"]
+                setattr(sc, a, v if v.ndim else v.item())
+            for a in self._LR:
+                setattr(lr, a, z[f"lr.{a}"])
+            sc.n_features_in_ = lr.n_features_in_ = int(z["lr.coef_"].shape[1])
+        self.pipe = make_pipeline(sc, lr)
         return self
