@@ -189,3 +189,26 @@ def stage_summary(path: str | Path, stages=("sim", "recordings", "vision embeddi
         status[s] = "generated" if gen else ("cached" if rs else "not run")
         seconds[s] = round(sum(r["seconds"] for r in (gen or rs)), 1)
     return status, seconds
+
+
+def read_parquet_checked(path: str | Path, what: str):
+    """A cached Parquet table, or None when it is missing or unreadable (a truncated or damaged
+    file is moved aside with a one-line warning, so the caller regenerates it instead of failing
+    on every later run)."""
+    import logging
+
+    import pandas as pd
+    path = Path(path)
+    if not path.exists():
+        return None
+    try:
+        return pd.read_parquet(path)
+    except Exception as e:  # ArrowInvalid, OSError, ...: the entry is unusable whatever the cause
+        bad = path.with_name(path.name + f".bad-{time.strftime('%Y%m%dT%H%M%S')}")
+        try:
+            os.replace(path, bad)
+        except OSError:
+            pass
+        logging.getLogger("rugbot.cache").warning("%s: %s is unreadable (%s: %s); moved aside, regenerating",
+                                                  what, path, type(e).__name__, str(e).splitlines()[0][:120] if str(e) else "")
+        return None

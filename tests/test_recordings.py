@@ -1,6 +1,7 @@
 """Real-domain clips: boundary files, the labelling tool, the surrogate demonstrator, ingestion, notebook 02."""
 import os
 import shutil
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -284,3 +285,42 @@ def test_labelling_notebook_opens_a_clip_and_builds_the_widget(quick, tmp_path, 
     assert "GRASP" in text                                           # the session summary lists the loaded boundaries
     copy = tmp_path / "out" / "labels" / "clip_000.labels.csv"
     assert read_boundaries(copy, clip="clip_000")                    # edits a copy, never the cached boundary file
+
+
+def test_broken_cache_entries_are_regenerated_and_never_drop_a_good_clip(quick_clips, tmp_path, monkeypatch, caplog):
+    """A truncated track, surrogate video or frame table in the cache is moved aside, named in one
+    line and made again: the clip list and the frame table come out as from a sound cache."""
+    import shutil
+    src, cl = quick_clips
+    cache = tmp_path / "cache"
+    shutil.copytree(src, cache, ignore=shutil.ignore_patterns("runs", "embeddings", "sim"))
+    monkeypatch.setenv("RUGBOT_CACHE", str(cache))
+    want = recordings.dataset(P, progress=False)
+    keep = cl[~cl["excluded"]].iloc[0]
+    track = next((cache / "tracks").glob(f"{keep['clip']}-*.parquet"))
+    track.write_bytes(track.read_bytes()[:100])                              # a cut-short track
+    video = Path(str(cl[~cl["excluded"]].iloc[1]["video"]).replace(str(src), str(cache)))
+    video.write_bytes(video.read_bytes()[:300])                              # a cut-short rendered clip
+    for f in (cache / "real").glob("frames-*.parquet"):
+        f.write_bytes(b"PAR1 not really")                                    # a damaged frame table
+    with caplog.at_level("WARNING"):
+        again = recordings.clips(P, progress=False)
+        got = recordings.dataset(P, progress=False)
+    assert list(again["excluded"]) == list(cl["excluded"]) and list(again["clip"]) == list(cl["clip"])
+    pd.testing.assert_frame_equal(got, want)
+    msgs = " ".join(r.getMessage() for r in caplog.records)
+    assert "unreadable" in msgs and str(track) in msgs and "rendering it again" in msgs, msgs
+    assert list((cache / "tracks").glob("*.bad-*")) and list((cache / "real").glob("*.bad-*"))
+
+
+def test_a_broken_sim_cache_is_regenerated(tmp_path, monkeypatch, caplog):
+    from rugbot import sim
+    q = P.model_copy(update={"sim": P.sim.model_copy(update={"episodes": 2})})
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "c"))
+    first = sim.dataset(q, progress=False)
+    table = next((tmp_path / "c" / "sim").glob("*.parquet"))
+    table.write_bytes(table.read_bytes()[:200])
+    with caplog.at_level("WARNING"):
+        again = sim.dataset(q, progress=False)
+    pd.testing.assert_frame_equal(again, first)
+    assert "unreadable" in " ".join(r.getMessage() for r in caplog.records)

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir, data_stage
+from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checked
 from rugbot.workers import die_with_parent
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.params import Params, stable_hash
@@ -160,10 +160,23 @@ def _process(job: dict, p_json: dict) -> dict:
             raise TrackError(f"{job['video']}: video file not found")
         key = _track_key(job["video"], job["calibration"], p)
         out = cache_dir("tracks") / f"{job['clip']}-{key}.parquet"
-        if out.exists():
-            df = pd.read_parquet(out)
-        else:
-            df = track_video(job["video"], job["calibration"], out, p.tracking)
+        df = read_parquet_checked(out, f"track cache of {job['clip']}")
+        if df is None:
+            try:
+                df = track_video(job["video"], job["calibration"], out, p.tracking)
+            except TrackError:
+                if job["render"] is None:
+                    raise
+                # a rendered clip that cannot be read is a broken cache entry, not a bad clip: render it again
+                from rugbot.recordings.surrogate import render_clip
+                log.warning("surrogate clip %s: %s is unreadable; rendering it again", job["clip"], job["video"])
+                for k in ("video", "labels", "truth"):
+                    Path(job[k]).unlink(missing_ok=True)
+                render_clip(job["render"])
+                out = cache_dir("tracks") / f"{job['clip']}-{_track_key(job['video'], job['calibration'], p)}.parquet"
+                df = read_parquet_checked(out, f"track cache of {job['clip']}")
+                if df is None:
+                    df = track_video(job["video"], job["calibration"], out, p.tracking)
         cov = coverage(df["source"].astype(str))
         rec.update(frames=int(len(df)), aruco=cov["aruco"], tape=cov["tape"], interp=cov["interp"],
                    untracked=cov["untracked"], coverage=cov["coverage"], track=str(out))
@@ -264,8 +277,8 @@ def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
                        "clips": [[r.clip, r.source, r.split, Path(r.track).name, file_hash(r.labels)] for r in use.itertuples()]})
     path = cache_dir("real") / f"frames-{key}.parquet"
     with data_stage("recordings") as stage:
-        if path.exists():
-            return pd.read_parquet(path)
+        if (df := read_parquet_checked(path, "real frame table cache")) is not None:
+            return df
         stage["generated"] = True
         return _build_frame_table(p, use, cl, path)
 

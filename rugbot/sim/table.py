@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir, data_stage
+from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checked
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.knot import KNOT, ChoreographyError
 from rugbot.params import Params, stable_hash
@@ -148,8 +148,8 @@ def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
     """The cached synthetic frame table (domain = source = "sim", split = "train")."""
     table_path, report_path = paths(params)
     with data_stage("sim") as stage:
-        if table_path.exists() and report_path.exists():
-            return pd.read_parquet(table_path)
+        if report_path.exists() and (df := read_parquet_checked(table_path, "sim cache")) is not None:
+            return df
         stage["generated"] = True
         t0 = time.perf_counter()
         df, report = generate(params, progress=progress)
