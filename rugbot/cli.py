@@ -73,7 +73,11 @@ def main(argv: list[str] | None = None) -> int:
     st.set_defaults(func=_status)
 
     args = ap.parse_args(argv)
-    return args.func(args)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:    # Ctrl-C: no traceback; outputs are written atomically, so none is left half-done
+        print(f"rugbot {args.cmd}: interrupted; nothing was written", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

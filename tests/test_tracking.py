@@ -1,6 +1,7 @@
 """The hook tracker: markers at known positions, the tape fallback, gap filling, coverage, bad input."""
 import json
 import os
+import re
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
@@ -185,6 +186,10 @@ def test_bad_videos_give_one_line_errors_naming_the_file(short_video, calib_path
         with pytest.raises(TrackError) as e:
             track_video(bad, calib_path, None, P.tracking)
         assert str(bad) in str(e.value) and "\n" not in str(e.value)
+    with pytest.raises(TrackError, match="missing.mp4: video file not found"):   # the truth, not "cannot open"
+        track_video(tmp_path / "missing.mp4", calib_path, None, P.tracking)
+    with pytest.raises(TrackError, match="is a folder, not a video file"):
+        track_video(tmp_path, calib_path, None, P.tracking)
     with pytest.raises(TrackError, match="zero frames"):
         track_frames(iter([]), load_calibration(calib_path), P.tracking, name="nothing.mp4")
 
@@ -203,6 +208,25 @@ def test_calibration_that_does_not_fit_is_refused_naming_the_file_and_field(shor
         with pytest.raises(CalibrationError) as e:
             track_video(short_video, f, None, P.tracking)
         assert str(f) in str(e.value) and msg in str(e.value), (name, str(e.value))
+    # NaN / Infinity anywhere (JSON's constants, YAML's .nan / .inf) are refused, naming the field
+    text = calib_path.read_text()
+    for i, (token, where) in enumerate((("NaN", "warp_box_px"), ("Infinity", "warp_box_px"), ("-Infinity", "warp_box_px"))):
+        obj = json.loads(text)
+        f = tmp_path / f"nonfinite{i}.json"
+        f.write_text(json.dumps(obj).replace(str(obj["warp_box_px"][0][0]), token, 1))
+        with pytest.raises(CalibrationError, match="NaN and Infinity are refused"):
+            load_calibration(f)
+    import yaml as _yaml
+    for val, field in ((".nan", "rig.tape_tip_px"), (".inf", "image_size[0]")):
+        obj = json.loads(text)
+        f = tmp_path / f"nonfinite-{field}.yaml"
+        if field == "rig.tape_tip_px":
+            obj["rig"]["tape_tip_px"] = "@@"
+        else:
+            obj["image_size"][0] = "@@"
+        f.write_text(_yaml.safe_dump(obj).replace("'@@'", val))
+        with pytest.raises(CalibrationError, match=rf"{re.escape(field)}: not a finite number"):
+            load_calibration(f)
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
     with pytest.raises(CalibrationError, match="broken.json: not valid JSON"):
@@ -241,3 +265,23 @@ def test_a_marker_whose_homography_throws_the_tip_impossibly_far_is_dropped(cali
     skewed = q[:, :2] / q[:, 2:]
     tip, _ = tr.tip_from_marker(0, skewed)
     assert np.linalg.norm(tip - skewed.mean(0)) > 500 and not tr.plausible(0, skewed)
+
+
+def test_ctrl_c_during_rugbot_track_stops_quietly_with_130_and_leaves_no_output(short_video, calib_path, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    cap = cv2.VideoCapture(str(short_video))
+    ok, f = cap.read()
+    cap.release()
+    long = tmp_path / "long.mp4"
+    _write_video(long, [f] * 2400)                         # long enough to still be tracking at the signal
+    out = tmp_path / "t.parquet"
+    proc = subprocess.Popen([sys.executable, "-m", "rugbot.cli", "track", str(long), "--calib", str(calib_path),
+                             "--out", str(out), "--params", "quick"], stderr=subprocess.PIPE, text=True)
+    time.sleep(4)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in err and "interrupted" in err, err
+    assert not out.exists() and not list(tmp_path.glob(".t.parquet*"))

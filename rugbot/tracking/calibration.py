@@ -67,6 +67,24 @@ class Calibration:
                 f"{self.path}: image_size {list(self.image_size)} does not fit video {video} ({width}x{height})")
 
 
+def _non_finite(obj, where: str = "") -> str | None:
+    """The key path of the first NaN or infinite number inside ``obj`` (YAML's .nan / .inf), or None."""
+    import math
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return where or "(value)"
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            hit = _non_finite(v, f"{where}.{k}" if where else str(k))
+            if hit:
+                return hit
+    if isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            hit = _non_finite(v, f"{where}[{i}]")
+            if hit:
+                return hit
+    return None
+
+
 def load_calibration(path: str | Path) -> Calibration:
     """Read and check a calibration file; CalibrationError with one line naming the file and field."""
     path = Path(path)
@@ -76,12 +94,21 @@ def load_calibration(path: str | Path) -> Calibration:
         raise CalibrationError(f"{path}: calibration file not found") from None
     except (OSError, UnicodeDecodeError) as e:
         raise CalibrationError(f"{path}: cannot read calibration file ({e})") from None
+    def no_constant(c):
+        raise ValueError(f"{c} is not a number a calibration can hold")
     try:
-        raw = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as e:
+        raw = json.loads(text, parse_constant=no_constant) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+    except ValueError as e:
+        if not isinstance(e, json.JSONDecodeError):
+            raise CalibrationError(f"{path}: {e} (NaN and Infinity are refused)") from None
+        raise CalibrationError(f"{path}: not valid JSON ({str(e).splitlines()[0]})") from None
+    except yaml.YAMLError as e:
         raise CalibrationError(f"{path}: not valid {'JSON' if path.suffix.lower() == '.json' else 'YAML'} ({str(e).splitlines()[0]})") from None
     if not isinstance(raw, dict):
         raise CalibrationError(f"{path}: must be a mapping with image_size, warp_box_px and rig")
+    bad = _non_finite(raw)
+    if bad:
+        raise CalibrationError(f"{path}: {bad}: not a finite number (NaN and Infinity are refused)")
 
     def need(obj, key, where):
         if not isinstance(obj, dict) or key not in obj:

@@ -226,7 +226,12 @@ def read_frames(video: str | Path):
 
 
 def video_info(video: str | Path) -> tuple[int, int, int, float]:
-    """(frame count from the container, width, height, fps); TrackError if unreadable."""
+    """(frame count from the container, width, height, fps); TrackError if missing or unreadable."""
+    p = Path(video)
+    if not p.exists():
+        raise TrackError(f"{video}: video file not found")
+    if not p.is_file():
+        raise TrackError(f"{video}: is a folder, not a video file")
     cap = cv2.VideoCapture(str(video))
     if not cap.isOpened():
         raise TrackError(f"{video}: cannot open video (unreadable or not a video)")
