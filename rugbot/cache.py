@@ -191,24 +191,76 @@ def stage_summary(path: str | Path, stages=("sim", "recordings", "vision embeddi
     return status, seconds
 
 
+def _sha256(path: Path) -> str:
+    import hashlib
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def seal_path(path: str | Path) -> Path:
+    p = Path(path)
+    return p.with_name(p.name + ".sha256")
+
+
+def seal(path: str | Path) -> Path:
+    """Record what the cache entry at ``path`` is: its name (the key) and the SHA-256 and size of
+    its bytes, in ``<path>.sha256`` (written atomically, after the entry)."""
+    path = Path(path)
+    return write_json(seal_path(path), {"name": path.name, "sha256": _sha256(path), "bytes": path.stat().st_size})
+
+
+def check_sealed(path: str | Path, what: str) -> bool:
+    """True when ``path`` exists and is what its seal says; a missing, unsealed, altered or
+    misplaced entry is moved aside (with its seal) with a one-line warning, and False returned,
+    so the caller makes it again -- a broken entry is never used."""
+    import logging
+    path = Path(path)
+    if not path.exists():
+        return False
+    why = None
+    try:
+        s = json.loads(seal_path(path).read_text())
+        if s.get("name") != path.name:
+            why = f"sealed as {s.get('name')!r} (copied onto another entry's name?)"
+        elif s.get("bytes") != path.stat().st_size or s.get("sha256") != _sha256(path):
+            why = "checksum mismatch (changed or cut short after it was written)"
+    except FileNotFoundError:
+        why = "no seal (written by an older version, or its writer was killed)"
+    except (OSError, ValueError, AttributeError) as e:
+        why = f"unreadable seal ({type(e).__name__})"
+    if why is None:
+        return True
+    stamp = time.strftime("%Y%m%dT%H%M%S")
+    for f in (path, seal_path(path)):
+        try:
+            os.replace(f, f.with_name(f.name + f".bad-{stamp}"))
+        except OSError:
+            pass
+    logging.getLogger("rugbot.cache").warning("%s: %s: %s; moved aside, making it again", what, path, why)
+    return False
+
+
 def read_parquet_checked(path: str | Path, what: str):
-    """A cached Parquet table, or None when it is missing or unreadable (a truncated or damaged
-    file is moved aside with a one-line warning, so the caller regenerates it instead of failing
-    on every later run)."""
+    """A sealed cached Parquet table, or None when it is missing, unsealed, altered or unreadable
+    (then moved aside with a one-line warning, so the caller makes it again)."""
     import logging
 
     import pandas as pd
     path = Path(path)
-    if not path.exists():
+    if not check_sealed(path, what):
         return None
     try:
         return pd.read_parquet(path)
     except Exception as e:  # ArrowInvalid, OSError, ...: the entry is unusable whatever the cause
-        bad = path.with_name(path.name + f".bad-{time.strftime('%Y%m%dT%H%M%S')}")
-        try:
-            os.replace(path, bad)
-        except OSError:
-            pass
-        logging.getLogger("rugbot.cache").warning("%s: %s is unreadable (%s: %s); moved aside, regenerating",
+        stamp = time.strftime("%Y%m%dT%H%M%S")
+        for f in (path, seal_path(path)):
+            try:
+                os.replace(f, f.with_name(f.name + f".bad-{stamp}"))
+            except OSError:
+                pass
+        logging.getLogger("rugbot.cache").warning("%s: %s is unreadable (%s: %s); moved aside, making it again",
                                                   what, path, type(e).__name__, str(e).splitlines()[0][:120] if str(e) else "")
         return None

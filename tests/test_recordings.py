@@ -301,16 +301,27 @@ def test_broken_cache_entries_are_regenerated_and_never_drop_a_good_clip(quick_c
     track.write_bytes(track.read_bytes()[:100])                              # a cut-short track
     video = Path(str(cl[~cl["excluded"]].iloc[1]["video"]).replace(str(src), str(cache)))
     video.write_bytes(video.read_bytes()[:300])                              # a cut-short rendered clip
-    for f in (cache / "real").glob("frames-*.parquet"):
-        f.write_bytes(b"PAR1 not really")                                    # a damaged frame table
+    for f in (cache / "real").glob("frames-*.parquet"):                  # one byte changed: still parses,
+        b = bytearray(f.read_bytes())                                        # but is not what was written
+        b[len(b) // 2] ^= 0x01
+        f.write_bytes(bytes(b))
     with caplog.at_level("WARNING"):
         again = recordings.clips(P, progress=False)
         got = recordings.dataset(P, progress=False)
     assert list(again["excluded"]) == list(cl["excluded"]) and list(again["clip"]) == list(cl["clip"])
     pd.testing.assert_frame_equal(got, want)
     msgs = " ".join(r.getMessage() for r in caplog.records)
-    assert "unreadable" in msgs and str(track) in msgs and "rendering it again" in msgs, msgs
+    assert str(track) in msgs and "checksum mismatch" in msgs and str(video) in msgs, msgs
     assert list((cache / "tracks").glob("*.bad-*")) and list((cache / "real").glob("*.bad-*"))
+    # an entry copied onto another entry's name is not used either
+    a, b = sorted((cache / "tracks").glob("*.parquet"))[:2]
+    b.write_bytes(a.read_bytes())
+    (b.parent / (b.name + ".sha256")).write_bytes((a.parent / (a.name + ".sha256")).read_bytes())
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        third = recordings.clips(P, progress=False)
+    assert "copied onto another entry's name" in " ".join(r.getMessage() for r in caplog.records)
+    assert list(third["excluded"]) == list(cl["excluded"])
 
 
 def test_a_broken_sim_cache_is_regenerated(tmp_path, monkeypatch, caplog):
@@ -323,4 +334,4 @@ def test_a_broken_sim_cache_is_regenerated(tmp_path, monkeypatch, caplog):
     with caplog.at_level("WARNING"):
         again = sim.dataset(q, progress=False)
     pd.testing.assert_frame_equal(again, first)
-    assert "unreadable" in " ".join(r.getMessage() for r in caplog.records)
+    assert "checksum mismatch" in " ".join(r.getMessage() for r in caplog.records)

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checked
+from rugbot.cache import atomic_path, cache_dir, check_sealed, data_stage, read_parquet_checked, seal
 from rugbot.workers import die_with_parent
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.params import Params, stable_hash
@@ -132,15 +132,35 @@ def _track_key(video: str, calib: str, p: Params) -> str:
                         "tracking": p.tracking.model_dump(mode="json")})
 
 
+_CLIP_FILES = ("video", "labels", "truth")   # what the surrogate renders for one clip
+
+
+def _clip_sealed(job: dict) -> bool:
+    """A rendered clip's files are all there and each is what its seal says (else they are moved aside)."""
+    return all([check_sealed(job[k], f"surrogate clip {job['clip']}") for k in _CLIP_FILES])
+
+
+def _render(job: dict) -> None:
+    """Render a surrogate clip afresh and seal its files."""
+    from rugbot.recordings.surrogate import render_clip
+    for k in _CLIP_FILES:
+        Path(job[k]).unlink(missing_ok=True)
+    render_clip(job["render"])
+    for k in _CLIP_FILES:
+        seal(job[k])
+
+
 def _cached(job: dict, p: Params) -> bool:
     """Whether a clip is already rendered (surrogate) and tracked, so it needs no worker."""
-    files = [job["video"], job["calibration"]] + ([job["labels"], job["truth"]] if job["render"] is not None else [])
-    if not all(Path(f).is_file() for f in files):
+    if job["render"] is not None and not _clip_sealed(job):
+        return False
+    if not all(Path(job[k]).is_file() for k in ("video", "calibration")):
         return False
     try:
-        return (cache_dir("tracks") / f"{job['clip']}-{_track_key(job['video'], job['calibration'], p)}.parquet").exists()
+        track = cache_dir("tracks") / f"{job['clip']}-{_track_key(job['video'], job['calibration'], p)}.parquet"
     except OSError:
         return False
+    return check_sealed(track, f"track cache of {job['clip']}")
 
 
 def _process(job: dict, p_json: dict) -> dict:
@@ -151,9 +171,8 @@ def _process(job: dict, p_json: dict) -> dict:
     rec.update(frames=0, aruco=np.nan, tape=np.nan, interp=np.nan, untracked=np.nan, coverage=np.nan,
                excluded=True, reason="", track=None)
     try:
-        if job["render"] is not None and not all(Path(job[k]).exists() for k in ("video", "labels", "truth")):
-            from rugbot.recordings.surrogate import render_clip
-            render_clip(job["render"])
+        if job["render"] is not None and not _clip_sealed(job):
+            _render(job)
         if not Path(job["calibration"]).exists():
             raise CalibrationError(f"{job['calibration']}: calibration file not found")
         if not Path(job["video"]).exists():
@@ -168,15 +187,13 @@ def _process(job: dict, p_json: dict) -> dict:
                 if job["render"] is None:
                     raise
                 # a rendered clip that cannot be read is a broken cache entry, not a bad clip: render it again
-                from rugbot.recordings.surrogate import render_clip
                 log.warning("surrogate clip %s: %s is unreadable; rendering it again", job["clip"], job["video"])
-                for k in ("video", "labels", "truth"):
-                    Path(job[k]).unlink(missing_ok=True)
-                render_clip(job["render"])
+                _render(job)
                 out = cache_dir("tracks") / f"{job['clip']}-{_track_key(job['video'], job['calibration'], p)}.parquet"
                 df = read_parquet_checked(out, f"track cache of {job['clip']}")
                 if df is None:
                     df = track_video(job["video"], job["calibration"], out, p.tracking)
+            seal(out)
         cov = coverage(df["source"].astype(str))
         rec.update(frames=int(len(df)), aruco=cov["aruco"], tape=cov["tape"], interp=cov["interp"],
                    untracked=cov["untracked"], coverage=cov["coverage"], track=str(out))
@@ -305,6 +322,7 @@ def _build_frame_table(p: Params, use: pd.DataFrame, cl: pd.DataFrame, path: Pat
     validate_frame_table(df, "real frame table")
     with atomic_path(path) as tmp:
         df.to_parquet(tmp, index=False)
+    seal(path)
     return df
 
 

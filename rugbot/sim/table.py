@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checked
+from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checked, seal
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.knot import KNOT, ChoreographyError
 from rugbot.params import Params, stable_hash
@@ -159,6 +159,7 @@ def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
                                              "rows": report.to_dict(orient="records")}, indent=1) + "\n")
         with atomic_path(table_path) as tmp:
             df.to_parquet(tmp, index=False)
+        seal(table_path)
         return df
 
 

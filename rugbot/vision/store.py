@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir, data_stage
+from rugbot.cache import atomic_path, cache_dir, check_sealed, data_stage, seal
 from rugbot.params import stable_hash
 from rugbot.vision.frames import DecodeReport, frame_identities, iter_frames
 
@@ -39,10 +39,15 @@ def cached_features(name: str, key, frames: pd.DataFrame, make_encoder: Callable
     h = stable_hash({"name": name, "key": key, "frames": frame_identities(frames)})
     path = cache_dir("embeddings") / f"{name}-{h}.npz"
     with data_stage("vision embeddings") as stage:
-        if path.exists():
-            with np.load(path, allow_pickle=False) as z:
-                rep = json.loads(str(z["report"]))
-                return Features(z["X"], z["ok"], DecodeReport(rep["requested"], rep["skipped"]), True, str(path))
+        if check_sealed(path, f"{name} embeddings cache"):
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    rep = json.loads(str(z["report"]))
+                    return Features(z["X"], z["ok"], DecodeReport(rep["requested"], rep["skipped"]), True, str(path))
+            except Exception as e:  # sealed yet unreadable: a writer bug; recompute rather than fail every run
+                import logging
+                logging.getLogger(__name__).warning("%s: unreadable (%s); computing it again", path, type(e).__name__)
+                path.unlink(missing_ok=True)
         stage["generated"] = True
         return _encode_all(frames, make_encoder, path, name, batch_size, progress, desc)
 
@@ -86,4 +91,5 @@ def _encode_all(frames: pd.DataFrame, make_encoder: Callable[[], Callable], path
         out = np.zeros((n, 0), np.float32)
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         np.savez(fh, X=out, ok=ok, report=json.dumps({"requested": report.requested, "skipped": report.skipped}))
+    seal(path)
     return Features(out, ok, report, False, str(path))
