@@ -142,6 +142,8 @@ def overlay(frame: np.ndarray, session: LabelSession, i: int, width: int = 640) 
 
 def labelling_widget(video: str | Path, labels_path: str | Path, clip: str | None = None):
     """The ipywidgets tool: scrubber, one button per sub-action (marks a boundary at the current frame), save."""
+    from rugbot.cache import check_output
+    check_output(labels_path, video, what="labels file")     # saving must never overwrite the video
     import ipywidgets as W
 
     reader = FrameReader(video)

@@ -63,6 +63,17 @@ def test_label_loader_refuses_each_malformed_case_naming_file_and_row(tmp_path, 
     assert str(e.value).startswith(str(f)) and msg in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
+def test_labels_are_never_written_over_a_video(tmp_path):
+    v = tmp_path / "c.mp4"
+    v.write_bytes(b"video bytes")
+    with pytest.raises(LabelError, match="a boundary file is a .csv"):
+        write_boundaries(v, "c", [(0, 9, 0)])
+    assert v.read_bytes() == b"video bytes"
+    from rugbot.labelling import labelling_widget
+    with pytest.raises(ValueError, match="labels file: .* is one of the inputs"):
+        labelling_widget(v, v)
+
+
 def test_label_files_with_a_byte_order_mark_are_read(tmp_path):
     f = tmp_path / "c.labels.csv"           # Excel's "CSV UTF-8" writes EF BB BF first
     f.write_bytes(b"\xef\xbb\xbfclip,start_frame,end_frame,label\r\nc,0,9,GRASP\r\nc,10,19,LOOP_R\r\n")

@@ -120,8 +120,11 @@ def rows_from_frames(labels) -> list[tuple[int, int, int]]:
 
 
 def write_boundaries(path: str | Path, clip: str, rows) -> Path:
-    """Write a boundary file atomically (labels by name)."""
+    """Write a boundary file atomically (labels by name). Only a ``.csv`` name is written, so a
+    slip cannot overwrite a clip's video."""
     path = Path(path)
+    if path.suffix.lower() != ".csv":
+        raise LabelError(f"{path}: a boundary file is a .csv (not written, so nothing else is overwritten)")
     with atomic_path(path) as tmp:
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
