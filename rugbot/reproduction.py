@@ -235,6 +235,20 @@ def below_paper_scale(params: Params) -> list[str]:
     return out
 
 
+def _training_line(params: Params) -> str:
+    """Which training path made the numbers: the paper's, or the named speed options."""
+    t = params.train
+    opts = {"precision": (t.precision, "fp32"), "center_token_only": (t.center_token_only, False),
+            "dropout_masks": (t.dropout_masks, "torch"), "attention": (t.attention, "sdpa")}
+    shown = ", ".join(f"`train.{k}: {str(v).lower() if isinstance(v, bool) else v}`" for k, (v, _) in opts.items())
+    if all(v == faithful for v, faithful in opts.values()):
+        return f"Training: {shown} (the paper's fp32 path), device `{t.device}`."
+    return (f"Training: {shown}, device `{t.device}` -- measured speed options, not the paper's; their speed and F1 parity "
+            "with fp32 are measured by `benchmarks/train_throughput.py` (small data) and `benchmarks/precision_parity.py` "
+            "(this profile, every seed); `precision: fp32`, `center_token_only: false`, `dropout_masks: torch`, "
+            "`attention: sdpa` is the paper's path.")
+
+
 def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source: str) -> Path:
     """Write ``<out_dir>/REPRODUCTION.md``; ``source`` says where the real split came from."""
     c = claims(params, frame_table, out_dir)
@@ -255,11 +269,7 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
             "paper's real-video numbers is therefore a statement about this surrogate, not about the paper's recordings."
             if "surrogate" in source else "Recorded clips supplied by the user replace the surrogate demonstrator."),
         "",
-        f"Training: `train.precision: {params.train.precision}`, `train.center_token_only: {str(params.train.center_token_only).lower()}`"
-        + (" (the paper's fp32 path)." if params.train.precision == "fp32" and not params.train.center_token_only else
-           " -- measured speed options, not the paper's; their speed and F1 parity with fp32 are measured by `benchmarks/train_throughput.py` (small data) and "
-           "`benchmarks/precision_parity.py` (this profile, every seed), "
-           "and `precision: fp32` with `center_token_only: false` is the paper's path."),
+        _training_line(params),
         "",
         "A single number *holds* when the paper's value lies inside our 95% bootstrap interval over test clips; "
         "a statement holds when the criterion in its row is true on our numbers.",

@@ -160,7 +160,7 @@ class RunResult:
     y_pred: np.ndarray           # real test predictions
     proba: np.ndarray            # (n_test, 7) float32
     clips: np.ndarray            # test clip id of each window
-    state: bytes                 # weights (torch state_dict / pickled scikit-learn pipeline)
+    state: bytes                 # weights (torch.save of the state_dict / .npz of the LogReg arrays)
     history: dict                # loss curve, val F1 per epoch, epoch seconds, windows/s
     wall_s: float
     versions: dict
