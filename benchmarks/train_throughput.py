@@ -22,7 +22,6 @@ dropout 2.93x, + matmul attention ("fast", the paper profile's path) 3.33x; one 
 fp32 1.40x, bf16+centre 1.86x, fast 2.88x. The fast path against today's bf16+centre:
 vs_bf16_centre=1.55 in total (one run per core, both cores), 1.77 per CPU-second of one run --
 short of the 2.0 asked. Every option within the seed spread of fp32 (F1 0.610 fp32, 0.615 fast).
-The two cores contend hard: one step of one run takes 1.4-2x longer while a second run trains.
 """
 from __future__ import annotations
 

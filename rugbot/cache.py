@@ -216,7 +216,6 @@ def check_sealed(path: str | Path, what: str) -> bool:
     """True when ``path`` exists and is what its seal says; a missing, unsealed, altered or
     misplaced entry is moved aside (with its seal) with a one-line warning, and False returned,
     so the caller makes it again -- a broken entry is never used."""
-    import logging
     path = Path(path)
     if not path.exists():
         return False
@@ -233,21 +232,27 @@ def check_sealed(path: str | Path, what: str) -> bool:
         why = f"unreadable seal ({type(e).__name__})"
     if why is None:
         return True
+    quarantine(path, what, why)
+    return False
+
+
+def quarantine(path: str | Path, what: str, why: str) -> None:
+    """Move a bad cache entry (and its seal) aside as ``.bad-<time>`` -- never used again, kept for a
+    look -- and say so in one warning line; the caller then makes the entry again."""
+    import logging
+    path = Path(path)
     stamp = time.strftime("%Y%m%dT%H%M%S")
     for f in (path, seal_path(path)):
         try:
             os.replace(f, f.with_name(f.name + f".bad-{stamp}"))
         except OSError:
             pass
-    logging.getLogger("rugbot.cache").warning("%s: %s: %s; moved aside, making it again", what, path, why)
-    return False
+    logging.getLogger("rugbot.cache").warning("%s: %s: %s; moved aside, it is recomputed", what, path, why)
 
 
 def read_parquet_checked(path: str | Path, what: str):
     """A sealed cached Parquet table, or None when it is missing, unsealed, altered or unreadable
     (then moved aside with a one-line warning, so the caller makes it again)."""
-    import logging
-
     import pandas as pd
     path = Path(path)
     if not check_sealed(path, what):
@@ -255,12 +260,5 @@ def read_parquet_checked(path: str | Path, what: str):
     try:
         return pd.read_parquet(path)
     except Exception as e:  # ArrowInvalid, OSError, ...: the entry is unusable whatever the cause
-        stamp = time.strftime("%Y%m%dT%H%M%S")
-        for f in (path, seal_path(path)):
-            try:
-                os.replace(f, f.with_name(f.name + f".bad-{stamp}"))
-            except OSError:
-                pass
-        logging.getLogger("rugbot.cache").warning("%s: %s is unreadable (%s: %s); moved aside, making it again",
-                                                  what, path, type(e).__name__, str(e).splitlines()[0][:120] if str(e) else "")
+        quarantine(path, what, f"unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''})")
         return None

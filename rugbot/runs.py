@@ -35,7 +35,7 @@ import pandas as pd
 
 from rugbot import metrics, models
 from rugbot.progress import headless, note
-from rugbot.cache import atomic_path, cache_dir
+from rugbot.cache import atomic_path, cache_dir, quarantine
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
 from rugbot.params import MODELS, REGIMES, Params, TrainParams, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
@@ -211,18 +211,6 @@ def _digest(meta: str, arrays: dict[str, np.ndarray]) -> str:
     return h.hexdigest()
 
 
-def _quarantine(p: Path, why: str) -> None:
-    """Move a bad entry aside (never used again, kept for a look) and say so in one line."""
-    import logging
-    bad = p.with_name(p.name + f".bad-{time.strftime('%Y%m%dT%H%M%S')}")
-    try:
-        os.replace(p, bad)
-        where = f"moved to {bad.name}"
-    except OSError:
-        where = "could not be moved aside"
-    logging.getLogger(__name__).warning("run store: %s: %s; %s, the run is recomputed", p, why, where)
-
-
 def load(spec: RunSpec) -> RunResult | None:
     """The stored result of ``spec``, or None (not stored, or stored but broken: then it is moved
     aside with a one-line warning, and the caller recomputes it).
@@ -242,14 +230,14 @@ def load(spec: RunSpec) -> RunResult | None:
             stored = str(z["sha256"])
         arrays["state"] = np.frombuffer(state, np.uint8)
         if _digest(meta_s, arrays) != stored:
-            _quarantine(p, "checksum mismatch (the file was changed or cut short after it was written)")
+            quarantine(p, "run store", "checksum mismatch (the file was changed or cut short after it was written)")
             return None
         meta = json.loads(meta_s)
     except Exception as e:  # truncated zip, missing member, bad JSON: all the same to the caller
-        _quarantine(p, f"unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''})")
+        quarantine(p, "run store", f"unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''})")
         return None
     if meta.get("key") != spec.key:
-        _quarantine(p, f"holds run {meta.get('key')!r}, not {spec.key!r} (copied onto another run's name?)")
+        quarantine(p, "run store", f"holds run {meta.get('key')!r}, not {spec.key!r} (copied onto another run's name?)")
         return None
     r = RunResult(**{k: meta[k] for k in _META}, **{k: arrays[k] for k in _ARRAYS}, state=state)
     r.cached = True

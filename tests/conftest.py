@@ -39,3 +39,14 @@ def quick_paper(quick_cache, tmp_path_factory):
                             parameters={"profile": "quick"}, kernel_name="python3", cwd=str(NOTEBOOKS_DIR),
                             progress_bar=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def problem():
+    """A small separable toy problem: (train windows, labels, test windows, labels), W = 11."""
+    from rugbot import toy
+    from rugbot.windows import from_frame_table
+    df = toy.frame_table(n_sim=10, n_real=(2, 1, 3), frames=200, noise=0.6, seed=3)
+    w, y = from_frame_table(df, 11), df["label"].to_numpy()
+    tr, te = (df["split"] == "train").to_numpy(), (df["split"] == "test").to_numpy()
+    return w.subset(tr), y[tr], w.subset(te), y[te]

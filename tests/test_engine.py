@@ -13,7 +13,6 @@ from rugbot.params import load
 from rugbot.train import (PackedDropout, TrainConfig, _forward_fn, _PackedDropoutAddFn, _PackedDropoutFn,
                           _PackedReluDropoutFn, dropout_add, engine_options, fit, packed_keep_mask, relu_dropout,
                           resolve_device, use_packed_dropout)
-from rugbot.windows import from_frame_table
 
 
 # ------------------------------------------------------------------------------------------
@@ -137,14 +136,6 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
 # ------------------------------------------------------------------------------------------
 # Training with the options
 # ------------------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def problem():
-    df = toy.frame_table(n_sim=10, n_real=(2, 1, 3), frames=200, noise=0.6, seed=3)
-    w, y = from_frame_table(df, 11), df["label"].to_numpy()
-    tr, te = (df["split"] == "train").to_numpy(), (df["split"] == "test").to_numpy()
-    return w.subset(tr), y[tr], w.subset(te), y[te]
-
-
 def test_the_fast_path_learns_and_is_deterministic(problem):
     xtr, ytr, xte, yte = problem
     cfg = TrainConfig(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks="packed",

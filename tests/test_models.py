@@ -5,21 +5,12 @@ import pytest
 import torch
 from sklearn.metrics import f1_score, precision_recall_fscore_support
 
-from rugbot import metrics, models, toy
+from rugbot import metrics, models
 from rugbot.models.transformer import EncoderLayer, TransformerNet
 from rugbot.params import MODELS, load
 from rugbot.train import TrainConfig, class_weights, fit
-from rugbot.windows import from_frame_table
 
 FAST = {"batch_size": 128, "lr": 3e-3, "epochs": 3, "precision": "fp32"}
-
-
-@pytest.fixture(scope="module")
-def problem():
-    df = toy.frame_table(n_sim=10, n_real=(2, 1, 3), frames=200, noise=0.6, seed=3)
-    w, y = from_frame_table(df, 11), df["label"].to_numpy()
-    tr, te = (df["split"] == "train").to_numpy(), (df["split"] == "test").to_numpy()
-    return w.subset(tr), y[tr], w.subset(te), y[te]
 
 
 @pytest.mark.parametrize("name", MODELS)

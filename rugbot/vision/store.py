@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from rugbot.cache import atomic_path, cache_dir, check_sealed, data_stage, seal
+from rugbot.cache import atomic_path, cache_dir, check_sealed, data_stage, quarantine, seal
 from rugbot.params import stable_hash
 from rugbot.vision.frames import DecodeReport, frame_identities, iter_frames
 
@@ -45,9 +45,7 @@ def cached_features(name: str, key, frames: pd.DataFrame, make_encoder: Callable
                     rep = json.loads(str(z["report"]))
                     return Features(z["X"], z["ok"], DecodeReport(rep["requested"], rep["skipped"]), True, str(path))
             except Exception as e:  # sealed yet unreadable: a writer bug; recompute rather than fail every run
-                import logging
-                logging.getLogger(__name__).warning("%s: unreadable (%s); computing it again", path, type(e).__name__)
-                path.unlink(missing_ok=True)
+                quarantine(path, f"{name} embeddings cache", f"unreadable ({type(e).__name__})")
         stage["generated"] = True
         return _encode_all(frames, make_encoder, path, name, batch_size, progress, desc)
 
