@@ -28,6 +28,7 @@ def _track(args) -> int:
 
     try:
         p = params.load(args.params)
+        print(f"rugbot track: {args.video}: tracking (Ctrl-C stops it, leaving no output) ...", file=sys.stderr, flush=True)
         df = tracking.track_video(args.video, args.calib, args.out, tracking_params=p.tracking)
     except (params.ParamsError, ValueError, OSError) as e:
         print(f"rugbot track: {e}", file=sys.stderr)

@@ -239,20 +239,3 @@ def describe_regimes(t4: pd.DataFrame, ro: pd.DataFrame) -> str:
             text.append(f"{REGIME_LABELS[reg]} on the domain-shared columns only (not in the paper): {f[k]:.3f}, "
                         f"{f[k] - f[reg]:+.3f} against all 13 features.")
     return " ".join(text)
-
-
-def plot_seed_curves(results: dict[tuple, RunResult]):
-    """Training loss and validation macro-F1 per epoch, one line per seed."""
-    import matplotlib.pyplot as plt
-
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.6))
-    for (s,), r in results.items():
-        h = r.history
-        ax.plot(np.arange(1, len(h.get("loss", [])) + 1), h.get("loss", []), marker="o", label=f"seed {s}")
-        bx.plot(np.arange(1, len(h.get("val_f1", [])) + 1), h.get("val_f1", []), marker="o", label=f"seed {s} (test {r.macro_f1:.3f})")
-    ax.set(xlabel="epoch", ylabel="weighted cross-entropy", title="training loss")
-    bx.set(xlabel="epoch", ylabel="macro-F1", title="validation macro-F1 (real val clips)", ylim=(0, 1))
-    ax.legend(fontsize=8)
-    bx.legend(fontsize=8)
-    fig.tight_layout()
-    return fig

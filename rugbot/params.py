@@ -246,6 +246,14 @@ class TrainParams(_Section):
                             "softmax over keys in a key-major layout (faster for T = 11 on CPU; the same function)")
     device: Literal["auto", "cpu", "cuda"] = Field(
         "auto", description="auto = CUDA when torch sees a GPU, else the CPU; on CUDA the CPU-only options are left out")
+    weights: Literal["last", "best_val", "swa", "ema"] = Field(
+        "last", description="which weights a run keeps: the last epoch's (the paper's), the epoch with the best "
+                            "validation macro-F1, the mean of the last swa_epochs epochs' weights, or an exponential "
+                            "moving average over ema_epochs epochs (named stabilising options, rugbot/train.py)")
+    swa_epochs: int = Field(4, ge=1, le=10_000, description="weights=swa: average the weights at the end of the last N "
+                                                            "epochs (all epochs when there are fewer)")
+    ema_epochs: float = Field(1.0, gt=0, le=10_000, description="weights=ema: the moving average's horizon in epochs "
+                                                                "(decay 1 - 1/(ema_epochs x batches per epoch))")
     max_train_windows: int | None = Field(None, ge=1, description="subsample training windows (quick profile only)")
     bootstrap: int = Field(1000, ge=0, le=100_000, description="bootstrap resamples over test clips for the 95% interval")
     threads: int | None = Field(None, ge=1, le=1024, description="torch threads for one run; null = all cores")

@@ -41,7 +41,8 @@ from rugbot.params import MODELS, REGIMES, Params, TrainParams, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
 from rugbot.windows import from_frame_table
 
-STORE_VERSION = 2   # bump when the meaning of a stored result changes (2: checked .npz, no pickle)
+STORE_VERSION = 3   # bump when the meaning of a stored result changes (2: checked .npz, no pickle;
+                    # 3: test curve and every weights option's scores in the history)
 
 
 # ------------------------------------------------------------------------------------------
@@ -299,7 +300,10 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
                      threads=threads, eval_batch_size=eval_batch_size)
     if hasattr(m, "desc"):
         m.desc = spec.label()
-    m.fit(xtr, ytr, val=(xva, yva))
+    if spec.model in models.NEURAL:
+        m.fit(xtr, ytr, val=(xva, yva), test=(xte, yte))   # the test curve is recorded for the report only
+    else:
+        m.fit(xtr, ytr, val=(xva, yva))
     proba = m.predict_proba(xte).astype(np.float32)
     pred = proba.argmax(1)
     pva = m.predict(xva)

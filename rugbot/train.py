@@ -29,6 +29,23 @@ at a profile's scale):
   feed-forward for the centre token only -- the same function of the weights, fewer FLOPs.
 * one run per core: :func:`rugbot.runs.run_many` with ``workers`` > 1.
 
+Named stabilising options (``weights``; issue: the real-domain F1 swings by +-0.1 from epoch to
+epoch while the training loss falls steadily, so the last epoch is a draw from that swing and
+two machines whose kernels round differently end on different draws):
+
+* ``weights="last"``: the last epoch's weights (the paper's).
+* ``weights="best_val"``: the epoch with the best validation macro-F1 (real val clips).
+* ``weights="swa"``: the mean of the weights at the end of the last ``swa_epochs`` epochs
+  (stochastic weight averaging over epoch ends, as ``torch.optim.swa_utils.AveragedModel``
+  with equal weights).
+* ``weights="ema"``: an exponential moving average of the weights after every step, with a
+  horizon of ``ema_epochs`` epochs.
+
+None of them changes the training trajectory: :class:`Candidates` follows it from the side,
+and every run records each option's validation and test macro-F1 in its history, so one run
+shows all four (the test numbers are for the report; an option is chosen on validation only).
+BatchNorm's running statistics are averaged with the weights.
+
 ``device``: ``auto`` trains on CUDA when torch sees a GPU, else on the CPU. On CUDA the CPU
 tricks are left out (:func:`engine_options`): bf16 becomes CUDA autocast, dropout and attention
 are PyTorch's own (SDPA), which are the fast paths there.
@@ -79,6 +96,7 @@ def cpu_has_bf16() -> bool:
 
 
 _P = TrainParams()   # the defaults live in rugbot/params.py (one place)
+WEIGHTS = ("last", "best_val", "swa", "ema")   # train.weights: which weights a run keeps
 
 
 @dataclass
@@ -92,13 +110,21 @@ class TrainConfig:
     dropout_masks: str = _P.dropout_masks
     attention: str = _P.attention
     device: str = "cpu"              # resolved: TrainConfig.from_params resolves params' "auto"
+    weights: str = _P.weights
+    swa_epochs: int = _P.swa_epochs
+    ema_epochs: float = _P.ema_epochs
     threads: int | None = _P.threads
     eval_batch_size: int = _P.eval_batch_size
+
+    def __post_init__(self):
+        if self.weights not in WEIGHTS:
+            raise ValueError(f"train.weights: {self.weights!r} is not one of {', '.join(WEIGHTS)}")
 
     @classmethod
     def from_params(cls, tp) -> "TrainConfig":
         return cls(batch_size=tp.batch_size, lr=tp.lr, epochs=tp.epochs, precision=tp.precision,
                    dropout_masks=tp.dropout_masks, attention=tp.attention, device=resolve_device(tp.device),
+                   weights=tp.weights, swa_epochs=tp.swa_epochs, ema_epochs=tp.ema_epochs,
                    threads=tp.threads, eval_batch_size=tp.eval_batch_size)
 
 
@@ -242,8 +268,75 @@ def use_packed_dropout(module: nn.Module) -> int:
 class History:
     loss: list[float] = field(default_factory=list)      # mean training loss per epoch
     val_f1: list[float] = field(default_factory=list)    # validation macro-F1 after each epoch
+    test_f1: list[float] = field(default_factory=list)   # test macro-F1 after each epoch (report only)
     epoch_s: list[float] = field(default_factory=list)   # wall seconds per epoch
     windows_per_s: float = 0.0
+    weights: str = "last"                                # the option whose weights the run kept
+    # each weights option's {"val_f1", "test_f1", "epoch"} (epoch: the one best_val picked)
+    candidates: dict = field(default_factory=dict)
+
+
+class Candidates:
+    """The weights each ``train.weights`` option would keep, followed beside the training
+    trajectory, which it never changes (it only reads the weights).
+
+    * ``last``: the module itself;
+    * ``best_val``: a copy of the weights at the epoch end with the highest validation macro-F1
+      (the first such epoch on ties);
+    * ``swa``: the running mean of the weights at the end of each of the last ``swa_epochs`` epochs;
+    * ``ema``: after every optimiser step ``e <- e + (1 - d) (w - e)`` with
+      ``d = 1 - 1 / (ema_epochs * batches_per_epoch)``, started from the initial weights.
+
+    Floating-point entries of the state dict (weights and BatchNorm running statistics) are
+    averaged; integer ones (BatchNorm's batch counter) come from the last epoch.
+    """
+
+    def __init__(self, module: nn.Module, epochs: int, batches_per_epoch: int, swa_epochs: int, ema_epochs: float):
+        self.module = module
+        self.state = module.state_dict()                  # detached views of the live tensors
+        self.floats = [k for k, v in self.state.items() if v.is_floating_point()]
+        self._live = [self.state[k] for k in self.floats]
+        self.ema = [v.detach().clone() for v in self._live]
+        self.decay = 1.0 - 1.0 / max(ema_epochs * batches_per_epoch, 1.0)
+        self.swa_from = max(epochs - swa_epochs, 0)       # 0-based first epoch whose end is averaged
+        self.swa_sum: list[torch.Tensor] | None = None
+        self.swa_n = 0
+        self.best: dict | None = None
+        self.best_f1, self.best_epoch = -math.inf, -1
+
+    @torch.no_grad()
+    def step(self) -> None:
+        """After an optimiser step: move the moving average."""
+        torch._foreach_lerp_(self.ema, self._live, 1.0 - self.decay)
+
+    @torch.no_grad()
+    def epoch_end(self, epoch: int, val_f1: float | None) -> None:
+        if epoch >= self.swa_from:
+            if self.swa_sum is None:
+                self.swa_sum = [v.detach().clone().double() for v in self._live]
+            else:
+                torch._foreach_add_(self.swa_sum, [v.double() for v in self._live])
+            self.swa_n += 1
+        if val_f1 is not None and val_f1 > self.best_f1:
+            self.best_f1, self.best_epoch = val_f1, epoch
+            self.best = {k: v.detach().clone() for k, v in self.state.items()}
+
+    def weights(self, name: str) -> dict:
+        """The state dict option ``name`` keeps (copies; the module is not changed)."""
+        cur = {k: v.detach().clone() for k, v in self.state.items()}
+        if name == "last":
+            return cur
+        if name == "best_val":
+            if self.best is None:
+                raise ValueError("train.weights=best_val needs validation data (none was given to fit)")
+            return {k: v.clone() for k, v in self.best.items()}
+        if name == "swa":
+            avg = [(t / self.swa_n).to(v.dtype) for t, v in zip(self.swa_sum, self._live)]
+        elif name == "ema":
+            avg = [t.clone() for t in self.ema]
+        else:
+            raise ValueError(f"train.weights: {name!r} is not one of {', '.join(WEIGHTS)}")
+        return cur | dict(zip(self.floats, avg))
 
 
 def _autocast(precision: str, device: str = "cpu"):
@@ -295,9 +388,20 @@ def predict_logits(module: nn.Module, windows: Windows, batch_size: int = _P.eva
     return torch.cat(out).numpy() if out else np.zeros((0, N_CLASSES), np.float32)
 
 
+def _f1(module: nn.Module, data: tuple[Windows, np.ndarray] | None, batch_size: int) -> float | None:
+    if data is None or not len(data[0]):
+        return None
+    return metrics.macro_f1(data[1], predict_logits(module, data[0], batch_size).argmax(1))
+
+
 def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, seed: int = 0,
-        val: tuple[Windows, np.ndarray] | None = None, progress: bool = True, desc: str = "train") -> History:
-    """Train ``module`` in place on ``windows`` / ``y`` with weighted cross-entropy (eq. 2)."""
+        val: tuple[Windows, np.ndarray] | None = None, progress: bool = True, desc: str = "train",
+        test: tuple[Windows, np.ndarray] | None = None) -> History:
+    """Train ``module`` in place on ``windows`` / ``y`` with weighted cross-entropy (eq. 2).
+
+    After each epoch the validation (and, for the report, the test) macro-F1 is recorded; at the
+    end the module holds the weights ``cfg.weights`` names (see :class:`Candidates`), and the
+    history holds every option's scores."""
     set_threads(cfg.threads)
     opts = engine_options(cfg.precision, cfg.dropout_masks, cfg.attention, cfg.device)
     dev = torch.device(opts["device"])
@@ -317,7 +421,8 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
     opt = torch.optim.Adam(module.parameters(), lr=cfg.lr)
     gen = torch.Generator().manual_seed(seed)
     n_batches = (n + cfg.batch_size - 1) // cfg.batch_size
-    hist = History()
+    hist = History(weights=cfg.weights)
+    cand = Candidates(module, cfg.epochs, n_batches, cfg.swa_epochs, cfg.ema_epochs)
     bar = progress_bar(total=cfg.epochs * n_batches, desc=desc, unit="batch", disable=not progress, leave=False,
                        every_s=300)
     t_all = time.perf_counter()
@@ -335,17 +440,30 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            cand.step()
             total += loss.detach() * len(yb)
             bar.update(1)
         hist.loss.append(float(total) / n)
         hist.epoch_s.append(time.perf_counter() - t0)
-        if val is not None and len(val[0]):
-            pv = predict_logits(module, val[0], cfg.eval_batch_size).argmax(1)
-            hist.val_f1.append(metrics.macro_f1(val[1], pv))
+        vf = _f1(module, val, cfg.eval_batch_size)
+        if vf is not None:
+            hist.val_f1.append(vf)
+        tf = _f1(module, test, cfg.eval_batch_size)
+        if tf is not None:
+            hist.test_f1.append(tf)
+        cand.epoch_end(epoch, vf)
         bar.set_postfix(epoch=f"{epoch + 1}/{cfg.epochs}", loss=f"{hist.loss[-1]:.4f}",
                         **({"val_f1": f"{hist.val_f1[-1]:.3f}"} if hist.val_f1 else {}))
     bar.close()
     hist.windows_per_s = cfg.epochs * n / max(time.perf_counter() - t_all, 1e-9)
+    kept = cand.weights(cfg.weights)
+    if val is not None and len(val[0]):
+        for name in WEIGHTS:
+            module.load_state_dict(cand.weights(name))
+            hist.candidates[name] = {"val_f1": _f1(module, val, cfg.eval_batch_size),
+                                     "test_f1": _f1(module, test, cfg.eval_batch_size),
+                                     "epoch": cand.best_epoch + 1 if name == "best_val" else cfg.epochs}
+    module.load_state_dict(kept)
     module.eval()
     return hist
 
@@ -368,11 +486,12 @@ class TorchClassifier:
     def build(self, n_features: int) -> nn.Module:  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def fit(self, windows: Windows, y, val: tuple[Windows, np.ndarray] | None = None) -> "TorchClassifier":
+    def fit(self, windows: Windows, y, val: tuple[Windows, np.ndarray] | None = None,
+            test: tuple[Windows, np.ndarray] | None = None) -> "TorchClassifier":
         torch.manual_seed(self.seed)
         self.module = self.build(windows.n_features)
         self.history = fit(self.module, windows, np.asarray(y), self.train, self.seed, val=val,
-                           progress=self.progress, desc=self.desc)
+                           progress=self.progress, desc=self.desc, test=test)
         return self
 
     def predict_proba(self, windows: Windows) -> np.ndarray:

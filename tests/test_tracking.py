@@ -280,7 +280,9 @@ def test_ctrl_c_during_rugbot_track_stops_quietly_with_130_and_leaves_no_output(
     out = tmp_path / "t.parquet"
     proc = subprocess.Popen([sys.executable, "-m", "rugbot.cli", "track", str(long), "--calib", str(calib_path),
                              "--out", str(out), "--params", "quick"], stderr=subprocess.PIPE, text=True)
-    time.sleep(4)
+    first = proc.stderr.readline()                         # the start line: imports done, tracking begun
+    assert "tracking" in first, first
+    time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "Traceback" not in err and "interrupted" in err, err
