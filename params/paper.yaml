@@ -124,3 +124,17 @@ vision:                     # §2.5
   mlp_max_iter: 300
   balanced: true             # class-balanced heads, as the kinematic models (§2.1)
   hog_size: [128, 96]        # offline appearance baseline: HOG on 128x96 grey frames
+
+beyond:                     # notebook 09, beyond the paper (§5.3, §5.4 limitations 1-2); reasons in rugbot/params.py
+  overlaps: [0.10, 0.25, 0.50]   # F1@{10,25,50}, as MS-TCN reports
+  min_duration_quantile: 0.05    # FSM decoding: minimum duration = 5th percentile of training segment lengths
+  second_annotator:
+    delay_s: 0.20                # marks late by a simple visual reaction time
+    jitter_sd_frames: 1.5
+  second_demonstrator:
+    n_clips: 10
+    tempo: 1.3
+    via_scatter: 0.8
+    hesitation_prob: 0.30
+    redo_loop_prob: 0.12
+    handed: left

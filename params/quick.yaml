@@ -30,3 +30,7 @@ vision:                     # §2.5
   probe_frames: 200
   fusion_frames: 214        # 3750/3500 of probe_frames
   smolvlm_frames: 4         # paper: a 64-frame smoke test
+
+beyond:
+  second_demonstrator:
+    n_clips: 2

@@ -381,6 +381,51 @@ class VisionParams(_Section):
         return v
 
 
+class SecondAnnotatorParams(_Section):
+    """A second, independent annotator of the surrogate clips (paper §5.4, limitation 2), marking the
+    same true boundaries as the first with its own bias and jitter. Recorded clips: a user's
+    ``<clip>.labels2.csv`` beside each video is read instead."""
+
+    delay_s: float = Field(0.20, ge=-2, le=2, description="boundaries marked late by a person's simple visual reaction "
+                                                          "time (~0.2 s: pressing a key when the next sub-action is seen "
+                                                          "to start, while the clip plays)")
+    jitter_sd_frames: float = Field(1.5, ge=0, le=50, description="sd of where that person's mark falls around the delay "
+                                                                  "(reaction times vary by ~50-75 ms, 1-1.5 frames at 20 fps)")
+
+
+class SecondDemonstratorParams(_Section):
+    """A second surrogate person (paper §5.4, limitation 1): the same choreography (rugbot/knot.py),
+    another style. Its clips are test clips only; the models are trained on the first person's."""
+
+    n_clips: int = Field(10, ge=1, le=1000, description="clips rendered (the first person's test split has 10)")
+    tempo: float = Field(1.3, gt=0.2, le=5, description="duration of every sub-action relative to the first person "
+                                                        "(a less practised weaver is slower)")
+    via_scatter: float = Field(0.8, ge=0, le=3, description="sd of the miss at each via point, as a fraction of its "
+                                                            "tolerance (first person: 0.5; less practised: less precise)")
+    hesitation_prob: float = Field(0.30, ge=0, le=1, description="chance a sub-action pauses at a via point (first: 0.15)")
+    redo_loop_prob: float = Field(0.12, ge=0, le=1, description="chance a loop misses its thread and is tied again (first: 0.06)")
+    handed: Literal["right", "left"] = Field("left", description="the hand that holds the hook: left mirrors the "
+                                                                 "direction of the handle (the path of the tip is the knot's)")
+
+
+class BeyondParams(_Section):
+    """Notebook 09, beyond the paper: segment metrics, FSM decoding, a second annotator and demonstrator."""
+
+    overlaps: tuple[float, ...] = Field((0.10, 0.25, 0.50), min_length=1, max_length=10,
+                                        description="IoU thresholds of the segmental F1@k (MS-TCN's 10, 25, 50 %)")
+    min_duration_quantile: float = Field(0.05, ge=0, le=0.5, description="FSM decoding: a class's minimum duration is "
+                                                                         "this quantile of its training segment lengths")
+    second_annotator: SecondAnnotatorParams = SecondAnnotatorParams()
+    second_demonstrator: SecondDemonstratorParams = SecondDemonstratorParams()
+
+    @field_validator("overlaps")
+    @classmethod
+    def _overlaps(cls, v):
+        if not all(0 < k <= 1 for k in v):
+            raise ValueError(f"overlaps must lie in (0, 1] (got {list(v)})")
+        return v
+
+
 class Params(_Section):
     profile: str = Field(description="name of the profile this file describes (letters, digits, _ . -)")
     seed: int = Field(0, ge=0, description="master seed for data generation")
@@ -393,6 +438,7 @@ class Params(_Section):
     models: ModelParams = ModelParams()
     experiments: ExperimentParams = ExperimentParams()
     vision: VisionParams = VisionParams()
+    beyond: BeyondParams = BeyondParams()
 
     # where these params came from (set by :func:`load`): a built-in profile file, and the overrides applied
     _builtin: bool = PrivateAttr(default=False)

@@ -352,5 +352,23 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
         f"do not hold: {counts.get(NO, 0)}; not run: {counts.get(NOT_RUN, 0)}; shown without a verdict: {counts.get(COMPARED, 0)}.",
         "",
         to_markdown(c),
+        *beyond_section(out_dir),
     ]
     return write_text(Path(out_dir) / "REPRODUCTION.md", "\n".join(text))
+
+
+BEYOND_TABLES = ("segments", "temporal_decoding", "annotators", "demonstrators")
+
+
+def beyond_section(out_dir) -> list[str]:
+    """"Beyond the paper": notebook 09's results in plain words, read from its tables (none: not run)."""
+    from rugbot.beyond import findings
+
+    t = {n: pd.read_csv(Path(out_dir) / f"{n}.csv") if (Path(out_dir) / f"{n}.csv").exists() else None for n in BEYOND_TABLES}
+    lines = ["", "## Beyond the paper (notebook 09)", ""]
+    if all(v is None for v in t.values()):
+        return lines + ["Not run (notebook 09 writes `segments`, `temporal_decoding`, `annotators` and `demonstrators`)."]
+    lines += ["Not claims of the paper: what its per-frame evaluation leaves open (§5.3) and its limitations 1-2 (one "
+              "demonstrator, one annotator), measured on the same stored runs. Tables: " +
+              ", ".join(f"`{n}.md`" + ("" if t[n] is not None else " (not written)") for n in BEYOND_TABLES) + ".", ""]
+    return lines + [f"- {x}" for x in findings(t["segments"], t["temporal_decoding"], t["annotators"], t["demonstrators"])]

@@ -90,7 +90,7 @@ def test_reproduction_report_has_a_row_for_every_claim(store, table, tmp_path):
                   "largest confusions: PULL→GRASP, RESET→GRASP", "stable across seeds", "RESET is the weakest class for every seed"):
         assert claim in set(c["claim"]), claim
     kin = c[c["claim"].str.contains("mixed, test macro-F1")]
-    assert kin["holds"].isin(["yes", "no"]).all()
+    assert kin["holds"].map(reproduction._category).isin(["yes", "no", reproduction.SOME_SEEDS]).all()
     path = reproduction.write(p, table, tmp_path, "the surrogate demonstrator")
     text = path.read_text()
     assert "The real split here is the surrogate demonstrator" in text and text.count("\n| ") >= len(c)

@@ -64,7 +64,7 @@ def test_a_failing_section_stops_the_run_naming_notebook_and_cell(tmp_out, tmp_p
 
 
 SECTIONS = ("01_taxonomy", "02_tracking", "03_sim", "04_model_comparison", "05_ablation", "06_sim_to_real",
-            "07_seeds", "08_confusion_matrix")
+            "07_seeds", "08_confusion_matrix", "09_beyond")
 
 
 def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
@@ -103,6 +103,26 @@ def test_experiment_tables_are_written(quick_paper, name, rows):
     assert len(t) == rows
     md = (quick_paper / f"{name}.md").read_text()
     assert md.count("\n") == rows + 2
+
+
+def test_notebook_09_goes_beyond_the_paper(quick_paper):
+    import pandas as pd
+    seg = pd.read_csv(quick_paper / "segments.csv")
+    pooled = seg[seg["Clip"] == "all (pooled)"]
+    assert len(pooled) == 5 and {"Edit", "f1@10", "f1@25", "f1@50", "Edit 95% CI"} <= set(seg.columns)
+    t2 = pd.read_csv(quick_paper / "table2_models.csv").dropna(subset=["Test macro-F1"])
+    assert sorted(pooled["macro-F1"].round(6)) == sorted(t2[t2["Group"] == "Kinematic (Group A)"]["Test macro-F1"].round(6))
+    dec = pd.read_csv(quick_paper / "temporal_decoding.csv")
+    assert len(dec) == 15 and dec["Latency median (frames)"].notna().any()
+    ann = pd.read_csv(quick_paper / "annotators.csv").set_index("Measure")["Value"]
+    assert -1 <= float(ann["Cohen's kappa (frames)"]) <= 1
+    assert float(ann["boundary offset B − A, frames: mean / median"].split("/")[1]) > 0       # B marks late
+    demo = pd.read_csv(quick_paper / "demonstrators.csv")
+    assert set(demo["Demonstrator"]) == {"A", "B"}
+    report = (quick_paper / "REPRODUCTION.md").read_text()
+    assert "## Beyond the paper (notebook 09)" in report and "- Second demonstrator (A → B)" in report
+    seeds = pd.read_csv(quick_paper / "seeds_weights.csv")
+    assert list(seeds["option"]) == ["last", "best_val", "swa", "ema"]
 
 
 def test_ablation_table_deltas_are_against_the_regime_baseline(quick_paper):

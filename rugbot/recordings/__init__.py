@@ -103,10 +103,7 @@ def _jobs(p: Params) -> list[dict]:
                  "render": {"params": pj, "name": nm, "dir": str(d), "index": i,
                             "seed": int(stable_hash([p.seed, i]), 16) % (2 ** 31)}}
                 for i, nm in enumerate(names)]
-    folder = Path(rp.clips_dir)
-    if not folder.is_absolute():
-        from rugbot.params import REPO_ROOT
-        folder = REPO_ROOT / folder
+    folder = _folder(p)
     if not folder.is_dir():
         raise RecordingsError(f"recordings.clips_dir: {folder}: no such folder")
     videos = sorted(f for f in folder.iterdir() if f.suffix.lower() in VIDEO_SUFFIXES)
@@ -341,3 +338,139 @@ def truth_error(cl: pd.DataFrame) -> pd.DataFrame:
         err = np.hypot(tr["tip_u"].to_numpy()[:n] - gt["tip_u"].to_numpy()[:n], tr["tip_v"].to_numpy()[:n] - gt["tip_v"].to_numpy()[:n])
         rows.append(pd.DataFrame({"clip": r.clip, "frame": np.arange(n), "source": tr["source"].astype(str).to_numpy()[:n], "error_px": err}))
     return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=["clip", "frame", "source", "error_px"])
+
+
+# ---------------------------------------------------------------------------------------------
+# Beyond the paper (notebook 09): a second demonstrator and a second annotator (§5.4, 1-2)
+# ---------------------------------------------------------------------------------------------
+FIRST = "A"       # the demonstrator of the main clips (surrogate), or of clips a demonstrators.csv leaves unnamed
+
+
+def second_demonstrator(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.DataFrame | None]:
+    """The second surrogate person's clips (``beyond.second_demonstrator``; all test clips): the
+    clip list as :func:`clips` gives it and their real-domain frame table (None when no clip is
+    usable). They knot the same choreography; only the person's style differs. Rendered, tracked
+    and cached like the first person's clips."""
+    from rugbot import knot
+    from rugbot.recordings import surrogate
+    from rugbot.recordings.surrogate.clip import second_human
+    from rugbot.tracking import write_calibration
+
+    p = params
+    if p.recordings.clips_dir is not None:
+        raise RecordingsError("second_demonstrator: recorded clips name their demonstrators in "
+                              f"{p.recordings.clips_dir}/demonstrators.csv; no surrogate is rendered")
+    sd = p.beyond.second_demonstrator
+    surr = p.recordings.surrogate.model_copy(update={"hesitation_prob": sd.hesitation_prob, "redo_loop_prob": sd.redo_loop_prob})
+    pb = p.model_copy(update={"recordings": p.recordings.model_copy(update={"surrogate": surr})})
+    human = second_human(sd)
+    knot.KNOT.check(p.warp)
+    key = stable_hash({"second": surrogate.surrogate_key(pb, human), "n": sd.n_clips})
+    d = cache_dir("surrogate", key)
+    calib = d / "calibration.json"
+    if not calib.exists():
+        write_calibration(calib, surrogate.calibration(pb.recordings, p.warp, p.tracking.aruco_dictionary, p.tracking.marker_ids))
+    pj = pb.model_dump(mode="json")
+    jobs = []
+    for i in range(sd.n_clips):
+        nm = f"B_clip_{i:03d}"
+        jobs.append({"clip": nm, "source": "surrogate", "split": "test", "video": str(d / f"{nm}.mp4"),
+                     "labels": str(d / f"{nm}.labels.csv"), "truth": str(d / f"{nm}.truth.csv"), "calibration": str(calib),
+                     "render": {"params": pj, "name": nm, "dir": str(d), "index": i, "human": human,
+                                "seed": int(stable_hash([p.seed, "second demonstrator", i]), 16) % (2 ** 31)}})
+    with data_stage("second demonstrator") as stage:
+        todo = [j for j in jobs if not _cached(j, pb)]
+        stage["generated"] = bool(todo)
+        recs = _clip_records(jobs, todo, pj, p.recordings.surrogate.workers, progress)
+        cl = pd.DataFrame(recs, columns=list(CLIP_COLUMNS)).sort_values("clip").reset_index(drop=True)
+        for r in cl.itertuples():
+            if r.excluded:
+                log.warning("second demonstrator: excluded %s: %s", r.clip, r.reason)
+        use = cl[~cl["excluded"]]
+        if use.empty:
+            return cl, None
+        fkey = stable_hash({"v": TRACKER_VERSION, "warp": p.warp.model_dump(mode="json"), "orient": p.tracking.orientation_from_aruco,
+                            "clips": [[r.clip, Path(r.track).name, file_hash(r.labels)] for r in use.itertuples()]})
+        path = cache_dir("real") / f"frames-second-{fkey}.parquet"
+        if (df := read_parquet_checked(path, "second demonstrator frame table cache")) is not None:
+            return cl, df
+        stage["generated"] = True
+        return cl, _build_frame_table(p, use, cl, path)
+
+
+def demonstrators(params: Params, cl: pd.DataFrame) -> dict[str, str]:
+    """Who performed each clip of ``cl``. Surrogate: the first person, ``A``. Recorded: from
+    ``<clips_dir>/demonstrators.csv`` (columns ``clip,demonstrator``) when present, else ``A``
+    for every clip; a row naming a clip that is not in the folder, a duplicate or an empty name is
+    refused with the file and row named."""
+    names = {c: FIRST for c in cl["clip"]}
+    if params.recordings.clips_dir is None:
+        return names
+    path = _folder(params) / "demonstrators.csv"
+    if not path.exists():
+        return names
+    try:
+        t = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except Exception as e:
+        raise RecordingsError(f"{path}: unreadable ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+    if list(t.columns) != ["clip", "demonstrator"]:
+        raise RecordingsError(f"{path}: columns {list(t.columns)}, expected ['clip', 'demonstrator']")
+    seen = set()
+    for i, (clip, who) in enumerate(zip(t["clip"].str.strip(), t["demonstrator"].str.strip()), start=2):
+        if clip not in names:
+            raise RecordingsError(f"{path}: row {i}: clip {clip!r} is not a clip of {params.recordings.clips_dir}")
+        if clip in seen:
+            raise RecordingsError(f"{path}: row {i}: clip {clip!r} listed twice")
+        if not who:
+            raise RecordingsError(f"{path}: row {i}: clip {clip!r} has an empty demonstrator name")
+        seen.add(clip)
+        names[clip] = who
+    return names
+
+
+def _folder(params: Params) -> Path:
+    folder = Path(params.recordings.clips_dir)
+    if not folder.is_absolute():
+        from rugbot.params import REPO_ROOT
+        folder = REPO_ROOT / folder
+    return folder
+
+
+def second_annotations(params: Params, cl: pd.DataFrame) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """A second annotator's per-frame labels of the usable clips of ``cl``, and the clips refused
+    (clip -> one-line reason naming the file).
+
+    Surrogate: written from each clip's true labels (its truth sidecar) by the second annotator
+    of ``beyond.second_annotator`` (:func:`rugbot.recordings.surrogate.annotator.annotate_late`),
+    cached and sealed. Recorded: ``<clip>.labels2.csv`` beside each video when present; a file
+    that does not cover the same clip (another clip's name, rows past or short of the clip's
+    frames) is refused.
+    """
+    from rugbot.recordings.surrogate.annotator import annotate_late
+    from rugbot.recordings.labels import write_boundaries
+
+    sa = params.beyond.second_annotator
+    use = cl[~cl["excluded"]]
+    out, refused = {}, {}
+    if params.recordings.clips_dir is None:
+        d = cache_dir("annotators", stable_hash({"clips": [[r.clip, file_hash(r.truth)] for r in use.itertuples()],
+                                                 "annotator": sa.model_dump(mode="json"), "seed": params.seed, "v": 1}))
+    for i, r in enumerate(use.itertuples()):
+        if params.recordings.clips_dir is None:
+            path = d / f"{r.clip}.labels2.csv"
+            if not check_sealed(path, f"second annotator of {r.clip}"):
+                truth = pd.read_csv(r.truth)["label"].to_numpy().astype(np.int64)
+                rng = np.random.default_rng(int(stable_hash([params.seed, "second annotator", r.clip]), 16) % (2 ** 31))
+                rows = annotate_late(truth, rng, sa.delay_s * params.recordings.fps, sa.jitter_sd_frames)
+                write_boundaries(path, r.clip, rows)
+                seal(path)
+        else:
+            path = Path(r.video).with_name(Path(r.video).stem + ".labels2.csv")
+            if not path.exists():
+                continue
+        try:
+            out[r.clip] = frame_labels(read_boundaries(path, n_frames=int(r.frames), clip=r.clip, fsm="ignore"))
+        except LabelError as e:
+            refused[r.clip] = str(e)
+            log.warning("second annotator: refused %s", e)
+    return out, refused

@@ -14,10 +14,32 @@ def annotate(labels: np.ndarray, rng: np.random.Generator, jitter: int, segment=
     n = len(labels)
     seg = labels if segment is None else np.asarray(segment)
     cuts = [0] + [i for i in range(1, n) if seg[i] != seg[i - 1]] + [n]
+    offsets = [int(np.clip(np.round(rng.normal(0, jitter / 2)), -jitter, jitter)) if jitter else 0 for _ in cuts[1:-1]]
+    return _rows(labels, cuts, offsets)
+
+
+def annotate_late(labels: np.ndarray, rng: np.random.Generator, delay_frames: float, sd_frames: float) -> list[tuple[int, int, int]]:
+    """Boundary rows of a second annotator who marks each boundary late, by a reaction time.
+
+    A person who presses a key when they see the next sub-action begin, while the clip plays,
+    marks it ``delay_frames`` late on average, spread by ``sd_frames`` (their reaction time
+    varies); the offset is bounded to 3 sd around the delay. Segments keep at least one frame.
+    """
+    labels = np.asarray(labels)
+    n = len(labels)
+    cuts = [0] + [i for i in range(1, n) if labels[i] != labels[i - 1]] + [n]
+    lo, hi = delay_frames - 3 * sd_frames, delay_frames + 3 * sd_frames
+    offsets = [int(np.round(np.clip(delay_frames + rng.normal(0, sd_frames) if sd_frames else delay_frames, lo, hi)))
+               for _ in cuts[1:-1]]
+    return _rows(labels, cuts, offsets)
+
+
+def _rows(labels: np.ndarray, cuts: list[int], offsets: list[int]) -> list[tuple[int, int, int]]:
+    """Rows (start, end, label) of the segments between ``cuts``, each inner cut moved by its offset."""
+    n = len(labels)
     starts = [0]
-    for b in cuts[1:-1]:
-        nb = b + int(np.clip(np.round(rng.normal(0, jitter / 2)), -jitter, jitter)) if jitter else b
-        nb = max(starts[-1] + 1, nb)
+    for b, off in zip(cuts[1:-1], offsets):
+        nb = max(starts[-1] + 1, b + off)
         starts.append(nb)
     rows = []
     for i, s in enumerate(starts):

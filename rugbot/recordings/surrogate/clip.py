@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import cv2
@@ -81,7 +81,7 @@ def render_clip(job: dict) -> dict:
     rp, wp, tp = p.recordings, p.warp, p.tracking
     name, out = job["name"], Path(job["dir"])
     rng = np.random.default_rng(job["seed"])
-    human, scene = Human(), Scene()
+    human, scene = human_of(job.get("human")), Scene()
     demo = Demonstrator(rp, wp, rng, human, scene, index=int(job.get("index", 0)))
     segs, n_knots = demo.timeline()
     n = int(math.ceil(segs[-1].t1 * rp.fps))
@@ -156,11 +156,29 @@ def render_clip(job: dict) -> dict:
             "truth": str(out / f"{name}.truth.csv"), "frames": n, "knots": n_knots}
 
 
-def surrogate_key(p: Params) -> str:
+def human_of(overrides: dict | None) -> Human:
+    """The demonstrator's style: :class:`Human`'s defaults (the first person) with ``overrides``."""
+    if not overrides:
+        return Human()
+    return replace(Human(), **{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
+
+
+def second_human(sd) -> dict:
+    """:class:`Human` overrides of the second demonstrator (``params.beyond.second_demonstrator``):
+    every sub-action ``tempo`` times as long, ``via_scatter``, and for a left hand the handle's
+    direction mirrored across the warp's vertical (azimuth a -> 180 deg - a)."""
+    h = Human()
+    out = {"median_s": [round(x * sd.tempo, 6) for x in h.median_s], "via_scatter": sd.via_scatter}
+    if sd.handed == "left":
+        out["azimuth_deg"] = [-180.0 - h.azimuth_deg[0], h.azimuth_deg[1]]
+    return out
+
+
+def surrogate_key(p: Params, human: dict | None = None) -> str:
     """Cache key of a render set: exactly what the pixels depend on."""
     rp = p.recordings.model_dump(mode="json")
     rp = {k: rp[k] for k in ("n_clips", "fps", "frames_per_clip", "width", "height", "surrogate")}
     tp = p.tracking
     return stable_hash({"v": SURROGATE_VERSION, "seed": p.seed, "recordings": rp, "warp": p.warp.model_dump(mode="json"),
                         "markers": [tp.aruco_dictionary, list(tp.marker_ids)],
-                        "physics": [asdict(Rig()), asdict(Scene()), asdict(Human())], "knot": KNOT.key(p.warp)})
+                        "physics": [asdict(Rig()), asdict(Scene()), asdict(human_of(human))], "knot": KNOT.key(p.warp)})
