@@ -15,14 +15,15 @@ environment variable this build does not read gives bit-identical results, and s
 
 For each it reports whether the gradient of the first batch is bit-identical to the reference,
 its largest relative difference, the largest relative weight difference after training, and the
-final test macro-F1 (the real test clips). ``ΔF1`` against the reference is what a reader sees
-when they rerun the paper on another machine.
+final test macro-F1 (the real test clips) of the last epoch's weights and of the moving average
+(``train.weights: ema``). ``ΔF1`` against the reference is what a reader sees when they rerun
+the paper on another machine.
 
     .venv/bin/python benchmarks/kernel_divergence.py                       # 60k windows, 6 epochs
     .venv/bin/python benchmarks/kernel_divergence.py --windows 20000 --epochs 3
 
 The last line is ``RESULT kernel_divergence <max |ΔF1| at fp32> dF1 fp32_identical=k/n
-bf16_max_dF1=... bf16_identical=k/n``.
+bf16_max_dF1=... bf16_identical=k/n ema_fp32_max_dF1=... ema_bf16_max_dF1=...``.
 """
 from __future__ import annotations
 
@@ -93,6 +94,7 @@ def child(args) -> None:
     weights = torch.cat([q.detach().flatten() for q in m.module.parameters()]).numpy()
     f1 = metrics.macro_f1(yte, predict_logits(m.module, xte).argmax(1))
     np.savez(args.out, grad=grad, weights=weights, f1=f1, test_curve=np.array(m.history.test_f1),
+             ema_f1=m.history.candidates["ema"]["test_f1"],
              seconds=time.perf_counter() - t0, capability=str(torch.backends.cpu.get_cpu_capability()))
 
 
@@ -136,27 +138,32 @@ def main() -> None:
 
     summary = {}
     print(f"\n{'precision':12s} {'variant':14s} {'kernels':8s} {'grad bit-equal':>14s} {'grad rel diff':>13s} "
-          f"{'weights rel diff':>16s} {'test F1':>8s} {'ΔF1':>7s}")
+          f"{'weights rel diff':>16s} {'test F1':>8s} {'ΔF1':>7s} {'EMA F1':>7s} {'EMA ΔF1':>8s}")
     for pr in PRECISIONS:
         ref = res[("this machine", pr)]
-        d_f1, same = [], 0
+        d_f1, d_ema, same = [], [], 0
         for v in VARIANTS:
             r = res[(v, pr)]
             eq = bool(np.array_equal(r["grad"], ref["grad"]))
             df = float(r["f1"] - ref["f1"])
+            de = float(r["ema_f1"] - ref["ema_f1"])
             if v != "this machine":
                 d_f1.append(abs(df))
+                d_ema.append(abs(de))
                 same += eq
             print(f"{pr:12s} {v:14s} {str(r['capability']):8s} {str(eq):>14s} {_rel(r['grad'], ref['grad']):13.2e} "
-                  f"{_rel(r['weights'], ref['weights']):16.2e} {float(r['f1']):8.3f} {df:+7.3f}")
-        summary[pr] = (max(d_f1), same, len(VARIANTS) - 1)
+                  f"{_rel(r['weights'], ref['weights']):16.2e} {float(r['f1']):8.3f} {df:+7.3f} "
+                  f"{float(r['ema_f1']):7.3f} {de:+8.3f}")
+        summary[pr] = (max(d_f1), same, len(VARIANTS) - 1, max(d_ema))
     print("\ntest macro-F1 per epoch:")
     for (v, pr), r in res.items():
         print(f"  {pr:12s} {v:14s} " + " ".join(f"{x:.3f}" for x in r["test_curve"]))
-    print(json.dumps({pr: {"max_abs_dF1": s[0], "bit_identical": f"{s[1]}/{s[2]}"} for pr, s in summary.items()}))
+    print(json.dumps({pr: {"max_abs_dF1": s[0], "bit_identical": f"{s[1]}/{s[2]}", "ema_max_abs_dF1": s[3]}
+                      for pr, s in summary.items()}))
     f, b = summary["fp32"], summary["bf16_master"]
     print(f"RESULT kernel_divergence {f[0]:.3f} dF1 fp32_identical={f[1]}/{f[2]} bf16_max_dF1={b[0]:.3f} "
-          f"bf16_identical={b[1]}/{b[2]} windows={args.windows} epochs={args.epochs}")
+          f"bf16_identical={b[1]}/{b[2]} ema_fp32_max_dF1={f[3]:.3f} ema_bf16_max_dF1={b[3]:.3f} "
+          f"windows={args.windows} epochs={args.epochs}")
 
 
 if __name__ == "__main__":

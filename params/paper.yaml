@@ -87,6 +87,12 @@ train:                      # §2.4
   dropout_masks: packed     # the same Bernoulli masks from packed random bits
   attention: matmul         # attention as two batched matmuls, softmax over keys key-major (same function)
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
+  # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from
+  # the same training (notebook 07, figures/seeds_weights); validation picks ema at this scale. Set
+  # weights: ema for the stabilised numbers (no extra training; the tables then are not the paper's method).
+  weights: last
+  swa_epochs: 4             # swa: the last 4 of 12 epochs (a third)
+  ema_epochs: 1.0           # ema: a one-epoch horizon
   max_train_windows: null
   threads: null              # null = all cores for one run
   eval_batch_size: 8192

@@ -28,8 +28,9 @@ def _track(args) -> int:
 
     try:
         p = params.load(args.params)
-        print(f"rugbot track: {args.video}: tracking (Ctrl-C stops it, leaving no output) ...", file=sys.stderr, flush=True)
-        df = tracking.track_video(args.video, args.calib, args.out, tracking_params=p.tracking)
+        df = tracking.track_video(args.video, args.calib, args.out, tracking_params=p.tracking, on_start=lambda n: print(
+            f"rugbot track: {args.video}: tracking {n} frames (Ctrl-C stops it, leaving no output) ...",
+            file=sys.stderr, flush=True))
     except (params.ParamsError, ValueError, OSError) as e:
         print(f"rugbot track: {e}", file=sys.stderr)
         return 2

@@ -38,7 +38,8 @@ def epoch_curves(results: dict[tuple, RunResult]) -> pd.DataFrame:
         n = len(h.get("loss", []))
         for e in range(n):
             get = lambda k: h[k][e] if len(h.get(k, [])) > e else np.nan   # noqa: E731
-            rows.append({"seed": s, "epoch": e + 1, "loss": get("loss"), "val_f1": get("val_f1"), "test_f1": get("test_f1")})
+            rows.append({"seed": s, "epoch": e + 1, "loss": get("loss"), "val_f1": get("val_f1"), "test_f1": get("test_f1"),
+                         "ema_val_f1": get("ema_val_f1"), "ema_test_f1": get("ema_test_f1")})
     if not rows:
         raise ValueError("epoch_curves: no run recorded per-epoch history (logistic regression has no epochs)")
     return pd.DataFrame(rows)
@@ -48,7 +49,7 @@ def epoch_spread(curves: pd.DataFrame) -> pd.DataFrame:
     """Per epoch, across seeds: mean, std and range of val and test F1, and the mean absolute change
     of each from the previous epoch (the epoch-to-epoch swing of one run)."""
     c = curves.sort_values(["seed", "epoch"]).copy()
-    for k in ("val_f1", "test_f1"):
+    for k in ("val_f1", "test_f1", "ema_test_f1"):
         c[f"{k}_step"] = c.groupby("seed")[k].diff().abs()
     g = c.groupby("epoch")
     out = pd.DataFrame({
@@ -56,6 +57,8 @@ def epoch_spread(curves: pd.DataFrame) -> pd.DataFrame:
         "test mean": g["test_f1"].mean(), "test std": g["test_f1"].std(ddof=1),
         "test range": g["test_f1"].max() - g["test_f1"].min(),
         "|Δ val| from previous epoch": g["val_f1_step"].mean(), "|Δ test| from previous epoch": g["test_f1_step"].mean(),
+        "EMA test mean": g["ema_test_f1"].mean(), "EMA test range": g["ema_test_f1"].max() - g["ema_test_f1"].min(),
+        "EMA |Δ test| from previous epoch": g["ema_test_f1_step"].mean(),
     })
     return out.reset_index()
 
@@ -131,8 +134,11 @@ def plot_stability(results: dict[tuple, RunResult], options: pd.DataFrame | None
     for ax, k, title in zip(axes, ("loss", "val_f1", "test_f1"),
                             ("training loss (eq. 2)", "validation macro-F1 (real val clips)",
                              "test macro-F1 (real test clips; report only)")):
-        for s, g in c.groupby("seed"):
-            ax.plot(g["epoch"], g[k], marker="o", ms=3, lw=1.2, label=f"seed {s}")
+        for i, (s, g) in enumerate(c.groupby("seed")):
+            ax.plot(g["epoch"], g[k], marker="o", ms=3, lw=1.2, color=f"C{i}", label=f"seed {s}")
+            if k != "loss" and g[f"ema_{k}"].notna().any():
+                ax.plot(g["epoch"], g[f"ema_{k}"], ls="--", lw=1.0, color=f"C{i}", alpha=0.8,
+                        label=f"seed {s}, EMA weights" if i == 0 else None)
         if k != "loss":
             band = c.groupby("epoch")[k].agg(["min", "max"])
             ax.fill_between(band.index, band["min"], band["max"], color="grey", alpha=0.2, label="seed range")
@@ -158,10 +164,12 @@ def describe(spread: pd.DataFrame, options: pd.DataFrame, chosen: str, profile_o
     last = spread.iloc[-1]
     tail = spread.tail(max(len(spread) // 3, 1))
     o = options.set_index("option")
+    ema = tail["EMA |Δ test| from previous epoch"].mean()
     lines = [
         f"- Over the last {len(tail)} epochs a run's test macro-F1 moves by {tail['|Δ test| from previous epoch'].mean():.3f} "
         f"a step on average (validation: {tail['|Δ val| from previous epoch'].mean():.3f}); at the last epoch the seeds span "
-        f"{last['test range']:.3f} in test F1 and {last['val range']:.3f} in validation F1.",
+        f"{last['test range']:.3f} in test F1 and {last['val range']:.3f} in validation F1." + (
+            f" The moving average of the weights moves by {ema:.3f} a step over the same epochs." if ema == ema else ""),
         "- Kept weights, test F1 over seeds (mean ± std): " + "; ".join(
             f"{k} {o.loc[k, 'test mean']:.3f} ± {o.loc[k, 'test std']:.3f}" for k in o.index) + ".",
         f"- Chosen on validation F1 alone: **{chosen}** (validation {o.loc[chosen, 'val mean']:.3f} ± "

@@ -269,6 +269,8 @@ class History:
     loss: list[float] = field(default_factory=list)      # mean training loss per epoch
     val_f1: list[float] = field(default_factory=list)    # validation macro-F1 after each epoch
     test_f1: list[float] = field(default_factory=list)   # test macro-F1 after each epoch (report only)
+    ema_val_f1: list[float] = field(default_factory=list)   # ... of the moving average (weights=ema) after each epoch
+    ema_test_f1: list[float] = field(default_factory=list)
     epoch_s: list[float] = field(default_factory=list)   # wall seconds per epoch
     windows_per_s: float = 0.0
     weights: str = "last"                                # the option whose weights the run kept
@@ -452,6 +454,13 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
         if tf is not None:
             hist.test_f1.append(tf)
         cand.epoch_end(epoch, vf)
+        if vf is not None:            # the moving average's curve: how much its score still moves per epoch
+            live = {k: v.detach().clone() for k, v in module.state_dict().items()}
+            module.load_state_dict(cand.weights("ema"))
+            hist.ema_val_f1.append(_f1(module, val, cfg.eval_batch_size))
+            if tf is not None:
+                hist.ema_test_f1.append(_f1(module, test, cfg.eval_batch_size))
+            module.load_state_dict(live)
         bar.set_postfix(epoch=f"{epoch + 1}/{cfg.epochs}", loss=f"{hist.loss[-1]:.4f}",
                         **({"val_f1": f"{hist.val_f1[-1]:.3f}"} if hist.val_f1 else {}))
     bar.close()

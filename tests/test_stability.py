@@ -38,6 +38,20 @@ def test_the_options_never_change_the_trajectory_and_swa_is_the_mean_of_epoch_en
     _close(swa_all, {k: (w1[k] + w2[k]) / 2 for k in w1})
 
 
+def test_scoring_the_options_each_epoch_leaves_the_training_as_it_was(problem):
+    xtr, ytr, xte, yte = problem
+    torch.manual_seed(0)
+    a = Conv1DNet(13, channels=(8, 8), kernel=3)
+    torch.manual_seed(0)
+    b = Conv1DNet(13, channels=(8, 8), kernel=3)
+    cfg = TrainConfig(batch_size=256, epochs=3, threads=1)
+    ha = fit(a, xtr, ytr, cfg, seed=0, progress=False)                                   # nothing scored
+    hb = fit(b, xtr, ytr, cfg, seed=0, val=(xte, yte), test=(xte, yte), progress=False)  # every option scored
+    assert ha.loss == hb.loss
+    _close(a.state_dict(), b.state_dict(), atol=0)
+    assert len(hb.ema_test_f1) == 3 and hb.ema_test_f1[-1] == pytest.approx(hb.candidates["ema"]["test_f1"])
+
+
 def test_best_val_keeps_the_first_epoch_with_the_highest_validation_f1(problem):
     best, h = _train(problem, 4, weights="best_val")
     e = int(np.argmax(h.val_f1)) + 1

@@ -242,11 +242,13 @@ def video_info(video: str | Path) -> tuple[int, int, int, float]:
         cap.release()
 
 
-def track_video(video_path, calib_path, out_path=None, tracking_params: TrackingParams | None = None) -> pd.DataFrame:
+def track_video(video_path, calib_path, out_path=None, tracking_params: TrackingParams | None = None,
+                on_start=None) -> pd.DataFrame:
     """Track one video with one calibration file; write the track to ``out_path`` (Parquet, atomic) if given.
 
     Raises TrackError / CalibrationError with one line naming the file. The returned frame has
-    TRACK_COLUMNS; ``df.attrs["coverage"]`` holds :func:`coverage` of the clip.
+    TRACK_COLUMNS; ``df.attrs["coverage"]`` holds :func:`coverage` of the clip. ``on_start(n_frames)``
+    is called once every input has been checked, as the frames start to be read.
     """
     from rugbot.cache import atomic_path, check_output
 
@@ -254,8 +256,10 @@ def track_video(video_path, calib_path, out_path=None, tracking_params: Tracking
         out_path = check_output(out_path, video_path, None if isinstance(calib_path, Calibration) else calib_path,
                                 what="track output")
     calib = calib_path if isinstance(calib_path, Calibration) else load_calibration(calib_path)
-    _, w, h, _ = video_info(video_path)
+    n, w, h, _ = video_info(video_path)
     calib.check_video(video_path, w, h)
+    if on_start is not None:
+        on_start(n)
     df = track_frames(read_frames(video_path), calib, tracking_params, name=str(video_path))
     df.attrs["coverage"] = coverage(df["source"].astype(str))
     if out_path is not None:
