@@ -97,6 +97,8 @@ def test_demonstrators_are_read_from_a_recorded_folder(tmp_path):
     assert recordings.demonstrators(p, cl) == {"c1": "A", "c2": "A", "c3": "A"}
     (tmp_path / "demonstrators.csv").write_text("clip,demonstrator\nc1,Ayşe\nc3,Mehmet\n")
     assert recordings.demonstrators(p, cl) == {"c1": "Ayşe", "c2": "A", "c3": "Mehmet"}
+    (tmp_path / "demonstrators.csv").write_bytes("\ufeffclip,demonstrator\nc2,Ayşe\n".encode())   # saved by a spreadsheet
+    assert recordings.demonstrators(p, cl)["c2"] == "Ayşe"
     for text, why in (("clip,who\nc1,x\n", "columns"), ("clip,demonstrator\nc9,x\n", "row 2: clip 'c9' is not a clip"),
                       ("clip,demonstrator\nc1,x\nc1,y\n", "row 3: clip 'c1' listed twice"),
                       ("clip,demonstrator\nc1,\n", "row 2: clip 'c1' has an empty demonstrator name")):

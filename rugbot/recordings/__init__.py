@@ -410,7 +410,7 @@ def demonstrators(params: Params, cl: pd.DataFrame) -> dict[str, str]:
     if not path.exists():
         return names
     try:
-        t = pd.read_csv(path, dtype=str, keep_default_na=False)
+        t = pd.read_csv(path, dtype=str, keep_default_na=False, encoding="utf-8-sig")   # a spreadsheet's BOM is fine
     except Exception as e:
         raise RecordingsError(f"{path}: unreadable ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
     if list(t.columns) != ["clip", "demonstrator"]:
