@@ -300,10 +300,7 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
                      threads=threads, eval_batch_size=eval_batch_size)
     if hasattr(m, "desc"):
         m.desc = spec.label()
-    if spec.model in models.NEURAL:
-        m.fit(xtr, ytr, val=(xva, yva), test=(xte, yte))   # the test curve is recorded for the report only
-    else:
-        m.fit(xtr, ytr, val=(xva, yva))
+    m.fit(xtr, ytr, val=(xva, yva), test=(xte, yte))   # neural runs record the test curve, for the report only
     proba = m.predict_proba(xte).astype(np.float32)
     pred = proba.argmax(1)
     pva = m.predict(xva)

@@ -29,7 +29,7 @@ class LogRegClassifier:
     def _x(self, windows: Windows) -> np.ndarray:
         return windows.flat() if self.window else windows.center()   # (n, W*F) or (n, F)
 
-    def fit(self, windows: Windows, y, val=None) -> "LogRegClassifier":
+    def fit(self, windows: Windows, y, val=None, test=None) -> "LogRegClassifier":   # val / test: no epochs to score
         self.pipe = make_pipeline(StandardScaler(), LogisticRegression(
             C=self.C, class_weight="balanced", max_iter=self.max_iter, random_state=self.seed))
         with warnings.catch_warnings(record=True) as caught:

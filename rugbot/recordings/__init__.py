@@ -37,7 +37,7 @@ from rugbot.cache import atomic_path, cache_dir, check_sealed, data_stage, read_
 from rugbot.workers import die_with_parent
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.params import Params, stable_hash
-from rugbot.recordings.labels import LabelError, frame_labels, read_boundaries
+from rugbot.recordings.labels import LabelError, frame_labels, read_boundaries, write_boundaries
 from rugbot.warp import Warp
 
 log = logging.getLogger("rugbot.recordings")
@@ -447,7 +447,6 @@ def second_annotations(params: Params, cl: pd.DataFrame) -> tuple[dict[str, np.n
     frames) is refused.
     """
     from rugbot.recordings.surrogate.annotator import annotate_late
-    from rugbot.recordings.labels import write_boundaries
 
     sa = params.beyond.second_annotator
     use = cl[~cl["excluded"]]
