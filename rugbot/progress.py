@@ -6,7 +6,8 @@ paper run the runner also sets ``RUGBOT_PROGRESS_LOG`` to a file: every section 
 every pool worker inherits it, and each line is appended to that file too, which the runner
 echoes to the terminal as it grows.
 
-* :func:`note` -- one line: printed, and appended to the progress log when there is one.
+* :func:`note` -- one line: printed, and appended to the progress log when there is one (a
+  pool worker of a paper run only appends: the runner's echo is its one copy).
 * :func:`bar` -- a ``tqdm`` bar, or in a paper run a :class:`LineBar` that notes its postfix
   updates (one per epoch), a line at least every ``every_s`` seconds, and its end.
 * :class:`Tail` -- the runner's echo of the progress log.
@@ -39,9 +40,15 @@ def in_kernel() -> bool:
 
 
 def note(line: str) -> None:
-    """Print one progress line; in a paper run also append it to the progress log."""
-    print(line, flush=True)
+    """Print one progress line; in a paper run also append it to the progress log.
+
+    In a paper run a process outside the section's kernel (a pool worker) writes to the log
+    only. Its stdout is the kernel's captured descriptor, which ipykernel forwards to the section
+    notebook *and* echoes to the kernel's own parent, so a print there would reach the master's
+    notebook and the terminal twice more, untimestamped, beside the runner's echo of the log."""
     path = os.environ.get(PROGRESS_ENV)
+    if not path or in_kernel():
+        print(line, flush=True)
     if path:
         try:
             with open(path, "a") as f:         # one short write per line: appends do not interleave

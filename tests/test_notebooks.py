@@ -220,6 +220,9 @@ def test_a_quick_run_leaves_no_absolute_path_and_shows_its_progress(quick_paper)
     assert re.search(r"run \d+/\d+ done: \w+/\w+/\w+/seed\d+: test macro-F1 0\.\d{3}", out)
     assert "before this run:" in out and "after this run: " in out and "current" in out.split("after this run:")[1]
     assert "without encryption" not in out and "Warning" not in out, "the master's output holds a warning"
+    # each worker's epoch line once, with the runner's timestamp: never also raw, through the kernels' captured stdout
+    epoch_lines = [ln for ln in out.splitlines() if re.search(r"seed\d+: \d+/\d+ batch", ln)]
+    assert epoch_lines and all(re.match(r"\[\d\d:\d\d:\d\d\] ", ln) for ln in epoch_lines), epoch_lines[:3]
     # saved section outputs hold finished lines, never a bar frozen at 0 %
     for name in SECTIONS:
         nb = json.loads((quick_paper / "executed" / f"{name}.ipynb").read_text())
@@ -279,7 +282,14 @@ def test_progress_lines_in_a_paper_run(tmp_path, monkeypatch, capsys):
     assert got == [line for line in log.read_text().splitlines()]
     assert got[0].startswith("demo: 4/4 step (100%)") and "epoch=1/1 loss=0.1" in got[0]
     assert len(got) == 2 and got[1].startswith("iter: done, 3/3")
-    assert "demo: 4/4" in capsys.readouterr().out        # printed too (the notebook keeps it)
+    # outside a kernel (a pool worker) a paper run's line goes to the log only: the runner's echo is its one copy
+    assert capsys.readouterr().out == ""
+    monkeypatch.setattr(progress, "in_kernel", lambda: True)
+    progress.note("in a kernel")
+    assert capsys.readouterr().out == "in a kernel\n"     # a section kernel prints too (its notebook keeps it)
+    monkeypatch.delenv(progress.PROGRESS_ENV)
+    progress.note("no paper run")
+    assert capsys.readouterr().out == "no paper run\n" and "no paper run" not in log.read_text()
     assert progress.bar(range(2), disable=True).disable  # disabled: a silent tqdm
 
 
