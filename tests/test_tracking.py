@@ -279,7 +279,10 @@ def test_ctrl_c_during_rugbot_track_stops_quietly_with_130_and_leaves_no_output(
     _write_video(long, [f] * 2400)                         # long enough to still be tracking at the signal
     out = tmp_path / "t.parquet"
     proc = subprocess.Popen([sys.executable, "-m", "rugbot.cli", "track", str(long), "--calib", str(calib_path),
-                             "--out", str(out), "--params", "quick"], stderr=subprocess.PIPE, text=True)
+                             "--out", str(out), "--params", "quick"], stderr=subprocess.PIPE, text=True,
+                            # a suite started in the background (nohup, `make test &`) inherits SIGINT ignored,
+                            # and Python keeps an ignored SIGINT ignored: give the child the default, as a terminal does
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     first = proc.stderr.readline()                         # the start line: imports done, tracking begun
     assert "tracking" in first, first
     time.sleep(0.3)
