@@ -42,11 +42,15 @@ def executed_dir(run_name: str, out: Path) -> Path:
     return d
 
 
-def git_commit() -> str:
+def git_commit(root: Path = REPO_ROOT) -> str:
+    """HEAD's sha, with ``-dirty`` when a file the outputs are a product of (:data:`CODE_GLOBS`)
+    differs from it. Only those: papermill writes the master's executed notebook, a tracked
+    output, before the first cell runs, so asking about the whole tree marked every run dirty."""
     try:
-        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
+        sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
                              check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                *(f":(glob){g}" for g in CODE_GLOBS)], cwd=root,
                                capture_output=True, text=True).stdout.strip()
         return sha + ("-dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):

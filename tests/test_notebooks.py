@@ -314,3 +314,25 @@ def test_cache_and_output_folders_follow_one_rule_and_refuse_a_file(tmp_path, mo
     monkeypatch.setenv("RUGBOT_OUT", str(f))
     with pytest.raises(PlaceError, match=r"^output folder \(RUGBOT_OUT\): .*a-file exists and is not a folder$"):
         out_dir("quick")
+
+
+def test_git_commit_is_dirty_only_when_the_code_differs(tmp_path):
+    """The run's own outputs (papermill writes the master's executed notebook before its first cell)
+    do not make the recorded commit dirty; an edited module, source notebook or params file does."""
+    import subprocess
+    from rugbot.params import REPO_ROOT
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", "--depth", "1", f"file://{REPO_ROOT}", str(clone)], check=True)
+    sha = runner.git_commit(clone)
+    assert len(sha) == 40 and not sha.endswith("-dirty")
+    executed = clone / "notebooks" / "executed" / "00_paper.ipynb"
+    executed.parent.mkdir(parents=True, exist_ok=True)
+    executed.write_text("{}")
+    (clone / "README.md").write_text("edited\n")
+    assert runner.git_commit(clone) == sha
+    for f in ("rugbot/sim/__init__.py", "notebooks/04_model_comparison.ipynb", "params/quick.yaml"):
+        p = clone / f
+        old = p.read_bytes()
+        p.write_bytes(old + b"\n")
+        assert runner.git_commit(clone) == sha + "-dirty", f
+        p.write_bytes(old)
