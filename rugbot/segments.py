@@ -365,14 +365,18 @@ class FsmDecoder:
             n_classes: int = N_CLASSES) -> FsmDecoder:
         """Durations and transition counts from training label sequences (one 1-d array per clip).
 
-        min_dur: ``min_durations`` of the complete (non-edge) segments at ``quantile``. mean_len:
-        mean complete-segment length; for a class with no complete segment, the mean of its edge
-        segments (lower bounds), or min_dur when it never occurs. successor_counts: every boundary.
+        min_dur: ``min_durations`` of the complete (non-edge) segments at ``quantile``; a class
+        with no complete segment (RESET, which always ends a clip) takes them from its edge
+        segments instead -- lower bounds of its true lengths, so its minimum stays on the safe side
+        -- rather than the floor of 1 frame. mean_len: mean complete-segment length; for a class
+        with no complete segment, the mean of its edge segments, or min_dur when it never occurs.
+        successor_counts: every boundary.
         """
         clips = _clip_list(labels_by_clip, n_classes)
         full = segment_lengths(clips, n_classes, drop_edges=True)
-        md = min_durations(full, quantile, n_classes=n_classes)
         edges = segment_lengths(clips, n_classes, drop_edges=False)
+        md = min_durations({c: full[c] if full[c].size else edges[c] for c in range(n_classes)}, quantile,
+                           n_classes=n_classes)
         ml = np.array([full[c].mean() if full[c].size else edges[c].mean() if edges[c].size else md[c]
                        for c in range(n_classes)], dtype=np.float64)
         return cls(md, ml, transition_counts(clips, n_classes), transitions, n_classes)

@@ -207,8 +207,10 @@ def test_fit_from_label_sequences():
             durs[int(c)].append(n)
         clips.append(np.repeat(np.array(seq, dtype=int), d))
     dec = sg.FsmDecoder.fit(clips, quantile=0.0)
-    # RESET only ends clips (edge): min_dur falls to the floor 1, mean_len to its edge segments' mean
-    assert dec.min_dur.tolist() == [min(durs[c]) for c in range(6)] + [1]
+    # RESET only ends clips (edge): min_dur and mean_len come from its edge segments, not the floor 1
+    resets = [int(np.sum(y == 6)) for y in clips]
+    assert dec.min_dur.tolist() == [min(durs[c]) for c in range(6)] + [min(resets)]
+    assert min(resets) >= 8
     assert dec.mean_len[:6] == pytest.approx([np.mean(durs[c]) for c in range(6)])
     assert dec.mean_len[6] == pytest.approx(np.mean([np.sum(y == 6) for y in clips]))
     # per clip BEAT -> ADVANCE twice and BEAT -> RESET once: (12 + 1) / (12 + 1 + 6 + 1)
