@@ -169,7 +169,7 @@ def describe(spread: pd.DataFrame, options: pd.DataFrame, chosen: str, profile_o
         f"- Over the last {len(tail)} epochs a run's test macro-F1 moves by {tail['|Δ test| from previous epoch'].mean():.3f} "
         f"a step on average (validation: {tail['|Δ val| from previous epoch'].mean():.3f}); at the last epoch the seeds span "
         f"{last['test range']:.3f} in test F1 and {last['val range']:.3f} in validation F1." + (
-            f" The moving average of the weights moves by {ema:.3f} a step over the same epochs." if ema == ema else ""),
+            f" The moving average of the weights moves by {ema:.3f} a step over the same epochs." if pd.notna(ema) else ""),
         "- Kept weights, test F1 over seeds (mean ± std): " + "; ".join(
             f"{k} {o.loc[k, 'test mean']:.3f} ± {o.loc[k, 'test std']:.3f}" for k in o.index) + ".",
         f"- Chosen on validation F1 alone: **{chosen}** (validation {o.loc[chosen, 'val mean']:.3f} ± "

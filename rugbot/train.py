@@ -455,7 +455,7 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
             hist.test_f1.append(tf)
         cand.epoch_end(epoch, vf)
         if vf is not None:            # the moving average's curve: how much its score still moves per epoch
-            live = {k: v.detach().clone() for k, v in module.state_dict().items()}
+            live = cand.weights("last")
             module.load_state_dict(cand.weights("ema"))
             hist.ema_val_f1.append(_f1(module, val, cfg.eval_batch_size))
             if tf is not None:
@@ -467,10 +467,16 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
     hist.windows_per_s = cfg.epochs * n / max(time.perf_counter() - t_all, 1e-9)
     kept = cand.weights(cfg.weights)
     if val is not None and len(val[0]):
+        # last and ema were scored at the last epoch's end, on these very weights: read, not rescored
+        scored = {"last": (hist.val_f1[-1], hist.test_f1[-1] if hist.test_f1 else None),
+                  "ema": (hist.ema_val_f1[-1], hist.ema_test_f1[-1] if hist.ema_test_f1 else None)}
         for name in WEIGHTS:
-            module.load_state_dict(cand.weights(name))
-            hist.candidates[name] = {"val_f1": _f1(module, val, cfg.eval_batch_size),
-                                     "test_f1": _f1(module, test, cfg.eval_batch_size),
+            if name in scored:
+                vf, tf = scored[name]
+            else:
+                module.load_state_dict(cand.weights(name))
+                vf, tf = _f1(module, val, cfg.eval_batch_size), _f1(module, test, cfg.eval_batch_size)
+            hist.candidates[name] = {"val_f1": vf, "test_f1": tf,
                                      "epoch": cand.best_epoch + 1 if name == "best_val" else cfg.epochs}
     module.load_state_dict(kept)
     module.eval()

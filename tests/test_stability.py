@@ -112,3 +112,19 @@ def test_the_verdict_rule_on_made_up_numbers():
     assert holds_over([True, False, False]) == "at 1 of 3 seeds" and holds_over(True) == YES
     with pytest.raises(ValueError):
         holds_over([])
+
+
+@pytest.mark.parametrize("weights", ["last", "ema"])
+def test_the_kept_weights_score_what_their_option_reports(problem, weights):
+    """last and ema are read from the last epoch's scores, not rescored: those must be the scores
+    of the weights the run keeps, scored afresh here."""
+    from rugbot import metrics
+    from rugbot.train import predict_logits
+    xtr, ytr, xte, yte = problem
+    state, h = _train(problem, 3, weights=weights)
+    torch.manual_seed(0)
+    net = Conv1DNet(13, channels=(8, 8), kernel=3)
+    net.load_state_dict(state)
+    f1 = metrics.macro_f1(yte, predict_logits(net, xte).argmax(1))
+    assert h.candidates[weights]["test_f1"] == pytest.approx(f1, abs=1e-12)
+    assert h.candidates[weights]["val_f1"] == pytest.approx(f1, abs=1e-12)    # val is the test split here
