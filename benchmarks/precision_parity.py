@@ -13,6 +13,7 @@ Parity holds when the two seed means differ by no more than the larger of the tw
 
     .venv/bin/python benchmarks/precision_parity.py                    # paper profile
     .venv/bin/python benchmarks/precision_parity.py --profile quick --workers 1
+    .venv/bin/python benchmarks/precision_parity.py --baseline packed     # one option against the runs it replaces
 
 The last line is ``RESULT precision_parity <speed-up> x fast_mean=... faithful_mean=... parity=yes|no``.
 """
@@ -38,19 +39,24 @@ def faithful(p: params_mod.Params) -> params_mod.Params:
 def tag(q: params_mod.Params) -> str:
     t = q.train
     return "+".join([t.precision] + (["centre"] if t.center_token_only else [])
-                    + (["packed"] if t.dropout_masks == "packed" else []) + (["matmul"] if t.attention == "matmul" else []))
+                    + ([t.dropout_masks] if t.dropout_masks != "torch" else []) + (["matmul"] if t.attention == "matmul" else []))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="paper")
     ap.add_argument("--workers", type=int, default=None, help="default: experiments.workers of the profile")
+    ap.add_argument("--baseline", choices=["faithful", "packed"], default="faithful",
+                    help="faithful: the paper's fp32 path; packed: the profile with dropout_masks: packed (the "
+                         "previous paper-profile path), to check one new option against the runs it replaces")
     args = ap.parse_args()
 
     p = params_mod.load(args.profile)
     workers = args.workers or p.experiments.workers
     ft = data.frame_table(p, progress=False)
-    configs = {"profile": p, "faithful": faithful(p)}
+    base = faithful(p) if args.baseline == "faithful" else p.model_copy(
+        update={"train": p.train.model_copy(update={"dropout_masks": "packed"})})
+    configs = {"profile": p, "faithful": base}
     tags = {name: tag(q) for name, q in configs.items()}
     if tags["profile"] == tags["faithful"]:
         sys.exit(f"profile {args.profile} already trains on the faithful path ({tags['faithful']}); nothing to compare")

@@ -14,14 +14,17 @@ The last line is ``RESULT train_throughput <windows/s> windows/s ratio=<best/ref
 where "best" is the fastest option that matches. Data: a toy frame table (rugbot.toy) by
 default; ``--profile quick`` uses the project's frame table instead.
 
-    .venv/bin/python benchmarks/train_throughput.py            # 79 s on 2 idle cores (AMD EPYC, avx512_bf16)
+    .venv/bin/python benchmarks/train_throughput.py            # ~100 s on 2 cores
 
-Measured here (2 cores, idle; 106 s): reference 3,034 windows/s; engine fp32 1.10x, bf16 1.33x,
-centre-token-only 1.62x, bf16+centre 1.82x, + bf16 master weights cast once 1.79x, + packed-bit
-dropout 2.93x, + matmul attention ("fast", the paper profile's path) 3.33x; one run per core:
-fp32 1.40x, bf16+centre 1.86x, fast 2.88x. The fast path against today's bf16+centre:
-vs_bf16_centre=1.55 in total (one run per core, both cores), 1.77 per CPU-second of one run --
-short of the 2.0 asked. Every option within the seed spread of fp32 (F1 0.610 fp32, 0.615 fast).
+Measured here (2 cores, Intel Xeon with AMX, 2026-12-15; 97-110 s a run): reference 3,326-3,493
+windows/s; engine fp32 1.10x, bf16+centre 1.81-1.92x, + bf16 master weights 1.94-2.01x, + packed-bit
+dropout 2.52-2.68x, + matmul attention 3.06-3.34x, + fused C dropout and C head split/merge ("fast",
+the paper profile's path) 3.55-3.90x; one run per core (both cores, started together at a barrier):
+fp32 1.43-1.53x, bf16+centre 2.60-2.64x, fast 5.17-5.34x. The fast path against bf16+centre:
+vs_bf16_centre=1.99 and 2.02 in two runs (one run per core), 1.88-1.94 per CPU-second of one run --
+at the 2.0 asked, not clear of it. Every option within the seed spread of fp32 (F1 0.610 fp32, 0.620 fast).
+Before the barrier, the one-run-per-core wall included the second process's start-up, which cost
+the short fast runs most (that measurement gave 1.55-1.83).
 """
 from __future__ import annotations
 
@@ -86,11 +89,17 @@ def _net_cfg(opt, batch, epochs, threads):
 
 
 def _one_run(job):
-    """A worker of the "one run per core" option: one seed, one torch thread."""
-    xtr, ytr, xte, yte, opt, seed, epochs, batch = job
+    """A worker of the "one run per core" option: one seed, one torch thread; every worker waits
+    at the barrier so all start training together (process start-up is not in the wall time)."""
+    xtr, ytr, xte, yte, opt, seed, epochs, batch, barrier = job
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     net, cfg = _net_cfg(opt, batch, epochs, 1)
+    fit(net, xtr.subset(np.arange(min(len(ytr), 2 * batch))), ytr[: 2 * batch],
+        TrainConfig(**{**cfg.__dict__, "epochs": 1}), seed=seed, progress=False)   # warm the kernels
+    torch.manual_seed(seed)
+    net, cfg = _net_cfg(opt, batch, epochs, 1)
+    barrier.wait()
     t0 = time.time()
     fit(net, xtr, ytr, cfg, seed=seed, progress=False)
     t1 = time.time()
@@ -101,8 +110,13 @@ def per_core(xtr, ytr, xte, yte, opt, args):
     """All seeds at once, one process per seed with one thread: aggregate windows/s over the wall."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
-    jobs = [(xtr, ytr, xte, yte, opt, s, args.epochs, args.batch) for s in range(args.seeds)]
-    with ProcessPoolExecutor(min(args.threads, args.seeds), mp_context=get_context("spawn")) as ex:
+    ctx = get_context("spawn")
+    n = min(args.threads, args.seeds)
+    if args.seeds % n:
+        sys.exit(f"--seeds {args.seeds}: the one-run-per-core measurement needs a multiple of {n} (the processes)")
+    with ctx.Manager() as mgr, ProcessPoolExecutor(n, mp_context=ctx) as ex:
+        barrier = mgr.Barrier(n)
+        jobs = [(xtr, ytr, xte, yte, opt, s, args.epochs, args.batch, barrier) for s in range(args.seeds)]
         out = list(ex.map(_one_run, jobs))
     wall = max(t1 for _, t1, _ in out) - min(t0 for t0, _, _ in out)
     return args.seeds * args.epochs * len(ytr) / wall, [f for _, _, f in out]
@@ -146,7 +160,9 @@ def main(argv=None):
                # the engine options of rugbot.train, added one at a time on top of bf16+center
                "master+center": ("bf16_master", True, "torch", "sdpa"),
                "master+center+packed": ("bf16_master", True, "packed", "sdpa"),
-               "fast": ("bf16_master", True, "packed", "matmul")}
+               "master+center+packed+matmul": ("bf16_master", True, "packed", "matmul"),
+               # the paper profile's path: dropout drawn, applied and recomputed in one C pass
+               "fast": ("bf16_master", True, "fused", "matmul")}
     res = {n: {"wps": [], "cpu": [], "f1": []} for n in ["reference", *options]}
     xw = xtr.batch(np.arange(len(xtr)))                   # the reference's materialised windows
     for seed in range(args.seeds):
@@ -172,7 +188,7 @@ def main(argv=None):
     print(f"reference (nn.TransformerEncoder + DataLoader over materialised windows): {ref:8,.0f} windows/s "
           f"({ref_cpu:,.0f} per CPU-s)")
     for name, r in res.items():
-        print(f"engine {name:21s}: {r['wps']:8,.0f} windows/s  ratio {r['wps'] / ref:5.2f}  "
+        print(f"engine {name:27s}: {r['wps']:8,.0f} windows/s  ratio {r['wps'] / ref:5.2f}  "
               + (f"({r['cpu']:,.0f} per CPU-s, ratio {r['cpu'] / ref_cpu:5.2f})  " if r["cpu"] == r["cpu"] else
                  f"({args.seeds} runs at once, {min(args.threads, args.seeds)} processes x 1 thread)  ") +
               f"test macro-F1 per seed {', '.join(f'{f:.3f}' for f in r['f1'])}", flush=True)
@@ -183,7 +199,7 @@ def main(argv=None):
         r["delta"] = float(np.mean(r["f1"]) - np.mean(base))
         r["match"] = abs(r["delta"]) <= spread
         if name != "fp32":
-            print(f"parity {name:21s}: mean F1 {np.mean(r['f1']):.3f} vs fp32 {np.mean(base):.3f} "
+            print(f"parity {name:27s}: mean F1 {np.mean(r['f1']):.3f} vs fp32 {np.mean(base):.3f} "
                   f"(delta {r['delta']:+.3f}, tolerance {spread:.3f}): {'matches' if r['match'] else 'DOES NOT MATCH'}")
     best = max((n for n in res if res[n]["match"]), key=lambda n: res[n]["wps"])
     total = time.perf_counter() - t_start

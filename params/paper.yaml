@@ -84,7 +84,7 @@ train:                      # §2.4
   # on small data in benchmarks/train_throughput.py; why each exists: rugbot/train.py
   precision: bf16_master    # bf16 compute from fp32 master weights cast once a step
   center_token_only: true   # last layer: the centre token only (the same function)
-  dropout_masks: packed     # the same Bernoulli masks from packed random bits
+  dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)
   attention: matmul         # attention as two batched matmuls, softmax over keys key-major (same function)
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from

@@ -239,8 +239,9 @@ class TrainParams(_Section):
         "fp32", description="fp32 is the paper's; bf16 = per-op autocast; bf16_master = bf16 compute from fp32 master "
                             "weights cast once a step (named speed options, rugbot/train.py)")
     center_token_only: bool = Field(False, description="Transformer: compute only the centre token in the last layer")
-    dropout_masks: Literal["torch", "packed"] = Field(
-        "torch", description="Transformer dropout masks: torch's Bernoulli, or the same Bernoulli(1-p) from packed random bits")
+    dropout_masks: Literal["torch", "packed", "fused"] = Field(
+        "torch", description="Transformer dropout masks: torch's Bernoulli; the same Bernoulli(1-p) from packed random "
+                             "bits; or fused: drawn, applied and recomputed in one C pass (needs a C compiler)")
     attention: Literal["sdpa", "matmul"] = Field(
         "sdpa", description="Transformer attention: F.scaled_dot_product_attention, or two batched matmuls with the "
                             "softmax over keys in a key-major layout (faster for T = 11 on CPU; the same function)")

@@ -22,6 +22,13 @@ at a profile's scale):
 * ``dropout_masks="packed"`` (Transformer): :class:`PackedDropout`, the same Bernoulli(1 - p)
   keep mask drawn from random bits packed four to an int64 (15 bits a decision) instead of one
   float per element. Same profile: ``aten::bernoulli_`` was 22 % of the step.
+* ``dropout_masks="fused"`` (Transformer): :class:`FusedDropout`, the same Bernoulli(1 - p)
+  decisions (16 bits each from SplitMix64, keyed by a seed drawn from torch's generator) drawn and
+  applied in one C pass (:mod:`rugbot.native`), with the residual add and the ReLU fused in, and
+  recomputed in backward from the seed instead of stored. Profile that motivated it (the paper
+  profile's step with packed masks, one thread, batch 512, 66 ms): the masks' ``random_`` and
+  integer passes were 7.7 ms, the multiplies applying them 7.8 ms; fused, the step is 52-55 ms.
+  Without a C compiler :func:`engine_options` warns once and resolves it to ``packed``.
 * ``attention="matmul"`` (Transformer, in :mod:`rugbot.models.transformer`): attention as two
   batched matmuls with the softmax over keys in a key-major layout; at T = 11 PyTorch's CPU
   softmax over a last dimension of 11 is ~20x slower than over a contiguous leading one.
@@ -66,7 +73,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.func import functional_call
 
-from rugbot import metrics
+from rugbot import metrics, native
 from rugbot.params import TrainParams
 from rugbot.progress import bar as progress_bar
 from rugbot.taxonomy import N_CLASSES
@@ -144,7 +151,20 @@ def engine_options(precision: str, dropout_masks: str, attention: str, device: s
     if device == "cuda":
         return {"precision": "fp32" if precision == "fp32" else "bf16", "dropout_masks": "torch",
                 "attention": "sdpa", "device": "cuda"}
+    if dropout_masks == "fused" and not native.available():
+        _warn_once(f"train.dropout_masks=fused: {native.why_unavailable()}; using packed (the same distribution, "
+                   "a different draw)")
+        dropout_masks = "packed"
     return {"precision": precision, "dropout_masks": dropout_masks, "attention": attention, "device": device}
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(msg: str) -> None:
+    if msg not in _WARNED:
+        _WARNED.add(msg)
+        warnings.warn(msg, stacklevel=3)
 
 
 # ------------------------------------------------------------------------------------------
@@ -241,6 +261,10 @@ class _PackedReluDropoutFn(torch.autograd.Function):
 
 def dropout_add(x: torch.Tensor, f: torch.Tensor, drop: nn.Module) -> torch.Tensor:
     """``x + drop(f)``; fused when ``drop`` is a training :class:`PackedDropout`, else exactly that."""
+    if isinstance(drop, FusedDropout) and drop.training and drop.p > 0:
+        if x.shape == f.shape and x.dtype == f.dtype:
+            return _FusedDropoutAddFn.apply(x, f, drop.p)
+        return x + drop(f)                          # broadcasting or mixed dtypes: unfused
     if isinstance(drop, PackedDropout) and drop.training and drop.p > 0:
         return _PackedDropoutAddFn.apply(x, f, drop.p)
     return x + drop(f)
@@ -248,18 +272,123 @@ def dropout_add(x: torch.Tensor, f: torch.Tensor, drop: nn.Module) -> torch.Tens
 
 def relu_dropout(h: torch.Tensor, drop: nn.Module) -> torch.Tensor:
     """``drop(relu(h))``; fused when ``drop`` is a training :class:`PackedDropout`, else exactly that."""
+    if isinstance(drop, FusedDropout) and drop.training and drop.p > 0:
+        return _FusedReluDropoutFn.apply(h, drop.p)
     if isinstance(drop, PackedDropout) and drop.training and drop.p > 0:
         return _PackedReluDropoutFn.apply(h, drop.p)
     return drop(F.relu(h))
 
 
-def use_packed_dropout(module: nn.Module) -> int:
-    """Replace every ``nn.Dropout`` inside ``module`` with a :class:`PackedDropout` of the same p (in place)."""
+# ------------------------------------------------------------------------------------------
+# Fused dropout: the mask drawn, applied and recomputed inside one C pass (rugbot/native)
+# ------------------------------------------------------------------------------------------
+_NATIVE_SUFFIX = {torch.float32: "f32", torch.bfloat16: "bf16"}
+
+
+def _fused_args(x: torch.Tensor, p: float):
+    """(kernel suffix, seed, threshold, scale) for one fused dropout call on ``x``. The seed is
+    drawn from torch's generator, so the masks are deterministic for a ``torch.manual_seed``."""
+    if x.device.type != "cpu" or x.dtype not in _NATIVE_SUFFIX:
+        raise ValueError(f"train.dropout_masks=fused: CPU float32/bfloat16 tensors only, got {x.dtype} on {x.device}")
+    seed = int(torch.randint(-2 ** 63, 2 ** 63 - 1, (), dtype=torch.int64)) & (2 ** 64 - 1)
+    return _NATIVE_SUFFIX[x.dtype], seed, round((1.0 - p) * 65536), 1.0 / (1.0 - p)
+
+
+def fused_keep_mask(n: int, p: float, seed: int) -> torch.Tensor:
+    """The (n,) bool keep mask the fused kernels apply for ``seed`` (what one call drops)."""
+    m = torch.empty(n, dtype=torch.uint8)
+    native.library().rb_keep_mask(m.data_ptr(), n, seed, round((1.0 - p) * 65536))
+    return m.bool()
+
+
+class _FusedDropoutFn(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, p):
+        x = x.contiguous()
+        suf, seed, th, scale = _fused_args(x, p)
+        y = torch.empty_like(x)
+        getattr(native.library(), f"rb_dropout_{suf}")(x.data_ptr(), y.data_ptr(), x.numel(), seed, th, scale)
+        ctx.args = (suf, seed, th, scale)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        suf, seed, th, scale = ctx.args
+        g = g.contiguous()
+        gx = torch.empty_like(g)              # the same kernel, the same seed: the forward's mask
+        getattr(native.library(), f"rb_dropout_{suf}")(g.data_ptr(), gx.data_ptr(), g.numel(), seed, th, scale)
+        return gx, None
+
+
+class _FusedDropoutAddFn(torch.autograd.Function):
+    """x + dropout(f) in one pass; backward: g and dropout(g) with the same mask."""
+
+    @staticmethod
+    def forward(ctx, x, f, p):
+        x, f = x.contiguous(), f.contiguous()
+        suf, seed, th, scale = _fused_args(f, p)
+        y = torch.empty_like(x)
+        getattr(native.library(), f"rb_dropout_add_{suf}")(x.data_ptr(), f.data_ptr(), y.data_ptr(), x.numel(),
+                                                            seed, th, scale)
+        ctx.args = (suf, seed, th, scale)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        suf, seed, th, scale = ctx.args
+        g = g.contiguous()
+        gf = torch.empty_like(g)
+        getattr(native.library(), f"rb_dropout_{suf}")(g.data_ptr(), gf.data_ptr(), g.numel(), seed, th, scale)
+        return g, gf, None
+
+
+class _FusedReluDropoutFn(torch.autograd.Function):
+    """dropout(relu(h)) in one pass; only the output is kept (y > 0 exactly where h > 0 and kept)."""
+
+    @staticmethod
+    def forward(ctx, h, p):
+        h = h.contiguous()
+        suf, seed, th, scale = _fused_args(h, p)
+        y = torch.empty_like(h)
+        getattr(native.library(), f"rb_relu_dropout_{suf}")(h.data_ptr(), y.data_ptr(), h.numel(), seed, th, scale)
+        ctx.save_for_backward(y)
+        ctx.args = (suf, scale)
+        return y
+
+    @staticmethod
+    def backward(ctx, g):
+        (y,) = ctx.saved_tensors
+        suf, scale = ctx.args
+        g = g.contiguous()
+        gh = torch.empty_like(g)
+        getattr(native.library(), f"rb_relu_dropout_bwd_{suf}")(g.data_ptr(), y.data_ptr(), gh.data_ptr(), g.numel(),
+                                                                 scale)
+        return gh, None
+
+
+class FusedDropout(PackedDropout):
+    """``nn.Dropout`` whose mask is drawn, applied and (in backward) recomputed in one C pass:
+    Bernoulli(1 - p) keep decisions from SplitMix64 (rugbot/native/dropout.c), 16 bits each, so
+    the keep rate is (1 - p) to within 2^-17. No mask is stored."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        return _FusedDropoutFn.apply(x, self.p)
+
+    def extra_repr(self) -> str:
+        return f"p={self.p}, masks=fused"
+
+
+def use_packed_dropout(module: nn.Module, fused: bool = False) -> int:
+    """Replace every ``nn.Dropout`` inside ``module`` with a :class:`PackedDropout` (or, with
+    ``fused``, a :class:`FusedDropout`) of the same p (in place)."""
+    cls = FusedDropout if fused else PackedDropout
     n = 0
     for parent in module.modules():
         for name, child in list(parent.named_children()):
             if type(child) is nn.Dropout:
-                setattr(parent, name, PackedDropout(child.p))
+                setattr(parent, name, cls(child.p))
                 n += 1
     return n
 
@@ -411,8 +540,8 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
         warnings.warn(f"train.precision={opts['precision']} on a CPU without avx512_bf16/AMX: bf16 is emulated "
                       "and may be slower than fp32")
     torch.manual_seed(seed)
-    if opts["dropout_masks"] == "packed":
-        use_packed_dropout(module)
+    if opts["dropout_masks"] in ("packed", "fused"):
+        use_packed_dropout(module, fused=opts["dropout_masks"] == "fused")
     module.to(dev)
     w = torch.from_numpy(class_weights(y)).to(dev)
     x = torch.from_numpy(windows.features).to(dev)  # (n_frames, F), shared, never copied on the CPU

@@ -1,6 +1,7 @@
 """The training engine's named speed options (issue 12): each computes the faithful path's
 function on fixed weights with dropout off, its gradients are right, packed dropout masks keep
-the right fraction and repeat for a seed, and the device is chosen and keyed as documented."""
+the right fraction and repeat for a seed, fused (C) dropout applies exactly the mask its seed
+names, and the device is chosen and keyed as documented."""
 import numpy as np
 import pytest
 import torch
@@ -10,9 +11,12 @@ from rugbot.models.conv1d import Conv1DNet
 from rugbot.models.lstm import LSTMNet
 from rugbot.models.transformer import TransformerNet
 from rugbot.params import load
-from rugbot.train import (PackedDropout, TrainConfig, _forward_fn, _PackedDropoutAddFn, _PackedDropoutFn,
-                          _PackedReluDropoutFn, dropout_add, engine_options, fit, packed_keep_mask, relu_dropout,
-                          resolve_device, use_packed_dropout)
+from rugbot import native
+from rugbot.models.transformer import _SplitHeads
+from rugbot.train import (FusedDropout, PackedDropout, TrainConfig, _forward_fn, _fused_args, _FusedDropoutAddFn,
+                          _FusedDropoutFn, _FusedReluDropoutFn, _PackedDropoutAddFn, _PackedDropoutFn,
+                          _PackedReluDropoutFn, dropout_add, engine_options, fit, fused_keep_mask, packed_keep_mask,
+                          relu_dropout, resolve_device, use_packed_dropout)
 
 
 # ------------------------------------------------------------------------------------------
@@ -93,6 +97,136 @@ def test_use_packed_dropout_swaps_every_dropout_and_keeps_p():
 
 
 # ------------------------------------------------------------------------------------------
+# Fused masks (rugbot/native/dropout.c): drawn, applied and recomputed in one C pass
+# ------------------------------------------------------------------------------------------
+def _mask_of_next_call(x, p, seed=11):
+    """The keep mask the next fused call on ``x`` applies after ``torch.manual_seed(seed)``."""
+    torch.manual_seed(seed)
+    _, s, _, _ = _fused_args(x, p)
+    torch.manual_seed(seed)
+    return fused_keep_mask(x.numel(), p, s).view(x.shape)
+
+
+@pytest.mark.parametrize("p", [0.1, 0.5, 0.9])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_fused_dropout_keeps_one_minus_p_and_scales_the_kept(p, dtype):
+    x = torch.ones(1000, 1001, dtype=dtype)
+    m = _mask_of_next_call(x, p)
+    y = FusedDropout(p).train()(x)
+    assert y.dtype == dtype and torch.equal(y != 0, m)
+    assert torch.equal(y[m], torch.full((int(m.sum()),), 1 / (1 - p)).to(dtype))
+    rate = m.float().mean().item()
+    assert abs(rate - (1 - p)) < 4 * np.sqrt(p * (1 - p) / m.numel()) + 2 ** -16   # binomial 4 sigma + resolution
+
+
+def test_fused_masks_repeat_for_a_seed_differ_between_seeds_and_calls():
+    x = torch.randn(513, 7)
+    d = FusedDropout(0.1).train()
+    torch.manual_seed(0)
+    a, b = d(x), d(x)                       # two calls: two masks
+    torch.manual_seed(0)
+    a2 = d(x)
+    torch.manual_seed(1)
+    c = d(x)
+    assert torch.equal(a, a2) and not torch.equal(a, b) and not torch.equal(a, c)
+
+
+def test_fused_masks_are_independent_of_position():
+    """No 16-bit lane of a draw (four decisions) and no block edge is biased or tied to a neighbour."""
+    m = fused_keep_mask(800_000, 0.5, seed=3).view(-1, 4).float()
+    assert torch.allclose(m.mean(0), torch.full((4,), 0.5), atol=0.005)
+    assert abs((m[:, 0] * m[:, 1]).mean().item() - 0.25) < 0.005
+    assert abs((m[:-1, 3] * m[1:, 0]).mean().item() - 0.25) < 0.005      # across draws
+    flat = m.flatten()
+    assert not torch.equal(flat[:2048], flat[2048:4096])                  # across the kernel's blocks
+    assert torch.equal(fused_keep_mask(5000, 0.3, 9)[:4999], fused_keep_mask(4999, 0.3, 9))   # a pure f(seed, i)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_fused_functions_equal_their_meaning_forward_and_backward(dtype):
+    """dropout, x + dropout(f) and dropout(relu(h)) with the kernel's mask m: y = m x / (1-p),
+    x + m f / (1-p), relu(h) m / (1-p); gradients m g / (1-p), g and m g / (1-p), and
+    m g / (1-p) where h > 0 -- each equal to the formula rounded once to ``dtype``."""
+    p, tol = 0.25, (1e-6 if dtype == torch.float32 else 2 ** -7)
+    x = torch.randn(64, 11, 40).to(dtype).requires_grad_()
+    f = torch.randn(64, 11, 40).to(dtype).requires_grad_()
+    g = torch.randn(64, 11, 40).to(dtype)
+
+    def close(a, b):
+        return torch.allclose(a.float(), b.float(), rtol=tol, atol=tol)
+    m = _mask_of_next_call(f, p).float()
+    y = _FusedDropoutFn.apply(f, p)
+    y.backward(g)
+    assert close(y, f.float() * m / (1 - p)) and close(f.grad, g.float() * m / (1 - p))
+    f.grad = None
+    m = _mask_of_next_call(f, p).float()
+    y = _FusedDropoutAddFn.apply(x, f, p)
+    y.backward(g)
+    assert close(y, x.float() + f.float() * m / (1 - p))
+    assert torch.equal(x.grad, g) and close(f.grad, g.float() * m / (1 - p))
+    f.grad = None
+    m = _mask_of_next_call(f, p).float()
+    y = _FusedReluDropoutFn.apply(f, p)
+    y.backward(g)
+    assert close(y, torch.relu(f.float()) * m / (1 - p))
+    assert close(f.grad, g.float() * m * (f.float() > 0) / (1 - p))
+    # through the dispatchers: a broadcast residual is added unfused (with its gradient), and in
+    # eval it is exactly x + f / relu(f)
+    drop = FusedDropout(p).train()
+    bias = torch.randn(40).to(dtype).requires_grad_()
+    dropout_add(bias, f, drop).float().sum().backward()
+    assert torch.equal(bias.grad, torch.full((40,), 64 * 11.0).to(dtype))
+    drop.eval()
+    assert torch.equal(dropout_add(x, f, drop), x + f) and torch.equal(relu_dropout(f, drop), torch.relu(f))
+
+
+def test_fused_dropout_refuses_what_it_cannot_compute():
+    with pytest.raises(ValueError, match="float32/bfloat16"):
+        FusedDropout(0.1).train()(torch.randn(4, 4, dtype=torch.float64))
+
+
+def test_fused_masks_fall_back_to_packed_without_a_compiler(monkeypatch, tmp_path):
+    """No C compiler: one warning naming why, and the run uses (and is keyed by) packed masks."""
+    native.library.cache_clear()
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "cache"))
+    try:
+        assert "no-such-cc" in native.why_unavailable()
+        with pytest.warns(UserWarning, match="dropout_masks=fused.*using packed"):
+            opts = engine_options("bf16_master", "fused", "matmul", "cpu")
+        assert opts["dropout_masks"] == "packed"
+    finally:
+        native.library.cache_clear()
+
+
+def test_a_kernel_that_does_not_compile_is_named(monkeypatch, tmp_path):
+    bad = tmp_path / "dropout.c"
+    bad.write_text("void rb_dropout_f32( {\n")
+    native.library.cache_clear()
+    monkeypatch.setattr(native, "SOURCE", bad)
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "cache"))
+    try:
+        with pytest.raises(native.NativeUnavailable, match="dropout.c: .* failed: .*error"):
+            native.library()
+        assert not list((tmp_path / "cache" / "native").glob("*.so"))      # nothing half-built left
+    finally:
+        native.library.cache_clear()
+
+
+def test_split_heads_is_the_permuted_copy_and_has_its_gradient():
+    B, T, h, dh = 5, 11, 4, 8
+    for n in (2, 3):
+        x = torch.randn(B, T, n * h * dh, dtype=torch.float64, requires_grad=True)
+        ref = x.view(B, T, n, h, dh).permute(2, 0, 3, 1, 4).reshape(n, B * h, T, dh).unbind(0)
+        assert all(torch.equal(a, b) for a, b in zip(ref, _SplitHeads.apply(x, n, h)))
+        assert torch.autograd.gradcheck(lambda t: _SplitHeads.apply(t, n, h), (x,))
+        # a part that does not reach the loss (None gradient) contributes zero
+        q = _SplitHeads.apply(x, n, h)[0]
+        (g,) = torch.autograd.grad(q.sum(), x)
+        assert g.view(B, T, n, h * dh)[:, :, 1:].abs().sum() == 0 and g.view(B, T, n, -1)[:, :, 0].eq(1).all()
+
+
+# ------------------------------------------------------------------------------------------
 # The same function on fixed weights, dropout off
 # ------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("center", [False, True])
@@ -136,9 +270,10 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
 # ------------------------------------------------------------------------------------------
 # Training with the options
 # ------------------------------------------------------------------------------------------
-def test_the_fast_path_learns_and_is_deterministic(problem):
+@pytest.mark.parametrize("masks", ["packed", "fused"])
+def test_the_fast_path_learns_and_is_deterministic(problem, masks):
     xtr, ytr, xte, yte = problem
-    cfg = TrainConfig(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks="packed",
+    cfg = TrainConfig(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks=masks,
                       attention="matmul", threads=1)
 
     def train(seed):
@@ -174,6 +309,7 @@ def test_on_cuda_the_cpu_tricks_are_left_out():
     assert engine_options("fp32", "packed", "matmul", "cuda")["precision"] == "fp32"
     assert engine_options("bf16_master", "packed", "matmul", "cpu") == {
         "precision": "bf16_master", "dropout_masks": "packed", "attention": "matmul", "device": "cpu"}
+    assert engine_options("bf16_master", "fused", "matmul", "cuda")["dropout_masks"] == "torch"
 
 
 def test_runs_are_keyed_by_the_device_and_the_options_a_model_uses():

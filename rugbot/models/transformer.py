@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from rugbot import native
 from rugbot.train import TorchClassifier, dropout_add, engine_options, relu_dropout
 from rugbot.params import TrainParams, TransformerParams, WindowParams
 
@@ -68,22 +69,71 @@ class EncoderLayer(nn.Module):
 
     def _matmul_attention(self, x: torch.Tensor, center: int | None) -> torch.Tensor:
         """softmax(q k^T / sqrt(d_h)) v with dropout on the probabilities (SDPA's math path), the
-        heads split by one permuted copy of the packed projection and the scores laid out key-major."""
+        heads split by one permuted copy of the packed projection and the scores laid out key-major;
+        heads split and merged by :class:`_SplitHeads` / :class:`_MergeHeads` (block copies in C)."""
         B, T, d = x.shape
         h, dh = self.heads, d // self.heads
         W, b = self.qkv.weight, self.qkv.bias
         if center is None:
-            q, k, v = self.qkv(x).view(B, T, 3, h, dh).permute(2, 0, 3, 1, 4).reshape(3, B * h, T, dh).unbind(0)
+            q, k, v = _SplitHeads.apply(self.qkv(x), 3, h)
         else:                                                     # centre query only
             q = F.linear(x[:, center:center + 1], W[:d], b[:d]).view(B, 1, h, dh).transpose(1, 2).reshape(B * h, 1, dh)
-            k, v = F.linear(x, W[d:], b[d:]).view(B, T, 2, h, dh).permute(2, 0, 3, 1, 4).reshape(2, B * h, T, dh).unbind(0)
-        Tq = q.shape[1]
+            k, v = _SplitHeads.apply(F.linear(x, W[d:], b[d:]), 2, h)
         s = torch.bmm(k, q.transpose(1, 2)).mul_(1.0 / math.sqrt(dh))   # (BH, Tk, Tq)
         s = s.transpose(0, 1).contiguous()                          # (Tk, BH, Tq): keys leading
         p = torch.softmax(s, dim=0, dtype=torch.float32).to(q.dtype)
         p = self.attn_drop(p)
         a = torch.bmm(p.permute(1, 2, 0), v)                        # (BH, Tq, dh)
-        return a.view(B, h, Tq, dh).transpose(1, 2).reshape(B, Tq, d)
+        return _MergeHeads.apply(a, h)                              # (B, Tq, d)
+
+
+class _SplitHeads(torch.autograd.Function):
+    """(B, T, n d) packed projections -> n tensors (B h, T, d / h), heads leading, in one copy.
+
+    The same as ``view(B, T, n, h, dh).permute(2, 0, 3, 1, 4).reshape(n, B h, T, dh).unbind(0)``,
+    whose backward stacks the n gradients (one ``cat``) and then copies them back to the
+    projection's layout; here the backward writes each gradient straight into that layout.
+    Profile that motivated it (the paper profile's step, one thread, batch 512): the stack was
+    2.7 ms and the copy back 2.5 ms of a 55 ms step."""
+
+    @staticmethod
+    def forward(ctx, qkv, n, h):
+        B, T, nd = qkv.shape
+        d = nd // n
+        ctx.shape, ctx.n, ctx.h = (B, T, nd), n, h
+        out = native.contiguous_copy(qkv.view(B, T, n, h, d // h).permute(2, 0, 3, 1, 4))   # (n, B, h, T, dh)
+        return tuple(out[i].view(B * h, T, d // h) for i in range(n))
+
+    @staticmethod
+    def backward(ctx, *grads):
+        B, T, nd = ctx.shape
+        n, h = ctx.n, ctx.h
+        dh = nd // n // h
+        g = next(t for t in grads if t is not None)
+        out = torch.empty(B, T, n, h, dh, dtype=g.dtype, device=g.device)
+        for i, gi in enumerate(grads):
+            if gi is None:
+                out[:, :, i].zero_()
+            else:                                                 # (B, h, T, dh) into its place
+                native.copy_into(out[:, :, i].transpose(1, 2), gi.contiguous().view(B, h, T, dh))
+        return out.view(B, T, nd), None, None
+
+
+class _MergeHeads(torch.autograd.Function):
+    """(B h, T, dh) -> (B, T, h dh): ``view(B, h, T, dh).transpose(1, 2).reshape(B, T, d)``, and
+    its backward, as one block copy each way (rugbot.native)."""
+
+    @staticmethod
+    def forward(ctx, a, h):
+        BH, T, dh = a.shape
+        ctx.h = h
+        return native.contiguous_copy(a.contiguous().view(BH // h, h, T, dh).transpose(1, 2)).view(BH // h, T, h * dh)
+
+    @staticmethod
+    def backward(ctx, g):
+        B, T, d = g.shape
+        h = ctx.h
+        return native.contiguous_copy(g.contiguous().view(B, T, h, d // h).transpose(1, 2)).view(B * h, T, d // h), None
 
 
 def sinusoidal(T: int, d: int) -> torch.Tensor:

@@ -1,0 +1,141 @@
+"""Small C kernels the training engine can use, compiled on first use with the system's C compiler.
+
+:func:`library` compiles ``dropout.c`` with ``cc -O3 -march=native`` into the cache
+(``RUGBOT_CACHE/native``), keyed by a hash of the source, the compiler's version and the CPU's
+flags, so a changed source or another machine gets its own build. The shared object is written
+under a temporary name and renamed into place (a killed build leaves nothing), and loaded with
+:mod:`ctypes`: no torch headers, no build tools beyond a C compiler, about a second to build.
+
+Why: ``dropout_masks="fused"`` (rugbot.train) draws, applies and (in backward) recomputes each
+dropout mask in one pass. Profile that motivated it (the paper profile's Transformer step, one
+thread, batch 512, Intel AMX host): the packed-bit masks' ``random_`` (4.8 ms), their integer
+passes (2.9 ms) and the multiplies that apply and scale them (7.8 ms) were 23 % of a 66 ms step.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+SOURCE = Path(__file__).with_name("dropout.c")
+
+
+class NativeUnavailable(RuntimeError):
+    """The C kernels cannot be built here (no C compiler, or it failed)."""
+
+
+def _compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    if not cc:
+        raise NativeUnavailable("no C compiler (cc/gcc) on PATH; install one or set train.dropout_masks: packed")
+    return cc
+
+
+def _cpu_flags() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("flags"):
+                return line
+    except OSError:
+        pass
+    return platform.processor()
+
+
+@lru_cache(maxsize=1)
+def library() -> ctypes.CDLL:
+    """The compiled kernels (built once per source, compiler and CPU; then read from the cache)."""
+    from rugbot.cache import cache_dir
+    cc = _compiler()
+    src = SOURCE.read_bytes()
+    try:
+        version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, subprocess.SubprocessError) as e:
+        raise NativeUnavailable(f"C compiler {cc}: {e}") from None
+    key = hashlib.sha256(src + version.encode() + _cpu_flags().encode()).hexdigest()[:16]
+    out = cache_dir("native") / f"dropout-{key}.so"
+    if not out.exists():
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".dropout-", suffix=".so")
+        os.close(fd)
+        try:
+            r = subprocess.run([cc, "-O3", "-march=native", "-shared", "-fPIC", "-o", tmp, str(SOURCE)],
+                               capture_output=True, text=True, timeout=120)
+            if r.returncode != 0:
+                lines = r.stderr.strip().splitlines()
+                msg = next((ln for ln in lines if "error" in ln), lines[-1] if lines else "(no message)")
+                raise NativeUnavailable(f"{SOURCE.name}: {cc} failed: {msg}")
+            os.replace(tmp, out)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    try:
+        lib = ctypes.CDLL(str(out))
+    except OSError as e:
+        raise NativeUnavailable(f"{out.name}: cannot load: {e}") from None
+    P, I64, U64, U32, F32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_uint64, ctypes.c_uint32, ctypes.c_float
+    for suf in ("f32", "bf16"):
+        getattr(lib, f"rb_dropout_{suf}").argtypes = [P, P, I64, U64, U32, F32]
+        getattr(lib, f"rb_dropout_add_{suf}").argtypes = [P, P, P, I64, U64, U32, F32]
+        getattr(lib, f"rb_relu_dropout_{suf}").argtypes = [P, P, I64, U64, U32, F32]
+        getattr(lib, f"rb_relu_dropout_bwd_{suf}").argtypes = [P, P, P, I64, F32]
+        for name in ("dropout", "dropout_add", "relu_dropout", "relu_dropout_bwd"):
+            getattr(lib, f"rb_{name}_{suf}").restype = None
+    lib.rb_keep_mask.argtypes, lib.rb_keep_mask.restype = [P, I64, U64, U32], None
+    for name in ("rb_gather_blocks", "rb_scatter_blocks"):
+        getattr(lib, name).argtypes, getattr(lib, name).restype = [P, P, P, P, I64], None
+    return lib
+
+
+def why_unavailable() -> str | None:
+    """None when the kernels build and load on this machine, else the one-line reason."""
+    try:
+        library()
+        return None
+    except NativeUnavailable as e:
+        return str(e)
+
+
+def available() -> bool:
+    """True when the kernels build and load on this machine."""
+    return why_unavailable() is None
+
+
+def _blocks(view):
+    """(sizes, byte strides) of ``view``'s leading dims padded to four, or None when its last dim
+    is not contiguous or it has more than four leading dims (then torch copies)."""
+    if view.dim() < 2 or view.dim() > 5 or view.stride(-1) != 1:
+        return None
+    es = view.element_size()
+    lead = [(n, st * es) for n, st in zip(view.shape[:-1], view.stride()[:-1])]
+    lead = [(1, 0)] * (4 - len(lead)) + lead
+    return [n for n, _ in lead], [st for _, st in lead]
+
+
+def _arr(v):
+    return (ctypes.c_int64 * 4)(*v)
+
+
+def contiguous_copy(view):
+    """``view.contiguous()`` as a fresh tensor, block by block in C when the kernels are here
+    (the same bytes either way)."""
+    import torch
+    b = _blocks(view) if view.device.type == "cpu" else None
+    if b is None or not available() or view.numel() == 0:
+        return view.contiguous() if not view.is_contiguous() else view.clone()
+    out = torch.empty(view.shape, dtype=view.dtype)
+    library().rb_gather_blocks(view.data_ptr(), out.data_ptr(), _arr(b[0]), _arr(b[1]), view.shape[-1] * view.element_size())
+    return out
+
+
+def copy_into(dst, src) -> None:
+    """``dst.copy_(src)`` for a contiguous ``src`` of ``dst``'s shape and dtype, in C when it can."""
+    b = _blocks(dst) if dst.device.type == "cpu" else None
+    if b is None or not available() or not src.is_contiguous() or src.dtype != dst.dtype or src.shape != dst.shape:
+        dst.copy_(src)
+        return
+    library().rb_scatter_blocks(src.data_ptr(), dst.data_ptr(), _arr(b[0]), _arr(b[1]), dst.shape[-1] * dst.element_size())
