@@ -99,6 +99,10 @@ def test_use_packed_dropout_swaps_every_dropout_and_keeps_p():
 # ------------------------------------------------------------------------------------------
 # Fused masks (rugbot/native/dropout.c): drawn, applied and recomputed in one C pass
 # ------------------------------------------------------------------------------------------
+# the kernels need a C compiler; without one the fallback test below still runs
+needs_cc = pytest.mark.skipif(not native.available(), reason=f"no C kernels here: {native.why_unavailable()}")
+
+
 def _mask_of_next_call(x, p, seed=11):
     """The keep mask the next fused call on ``x`` applies after ``torch.manual_seed(seed)``."""
     torch.manual_seed(seed)
@@ -107,6 +111,7 @@ def _mask_of_next_call(x, p, seed=11):
     return fused_keep_mask(x.numel(), p, s).view(x.shape)
 
 
+@needs_cc
 @pytest.mark.parametrize("p", [0.1, 0.5, 0.9])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 def test_fused_dropout_keeps_one_minus_p_and_scales_the_kept(p, dtype):
@@ -119,6 +124,7 @@ def test_fused_dropout_keeps_one_minus_p_and_scales_the_kept(p, dtype):
     assert abs(rate - (1 - p)) < 4 * np.sqrt(p * (1 - p) / m.numel()) + 2 ** -16   # binomial 4 sigma + resolution
 
 
+@needs_cc
 def test_fused_masks_repeat_for_a_seed_differ_between_seeds_and_calls():
     x = torch.randn(513, 7)
     d = FusedDropout(0.1).train()
@@ -131,6 +137,7 @@ def test_fused_masks_repeat_for_a_seed_differ_between_seeds_and_calls():
     assert torch.equal(a, a2) and not torch.equal(a, b) and not torch.equal(a, c)
 
 
+@needs_cc
 def test_fused_masks_are_independent_of_position():
     """No 16-bit lane of a draw (four decisions) and no block edge is biased or tied to a neighbour."""
     m = fused_keep_mask(800_000, 0.5, seed=3).view(-1, 4).float()
@@ -142,6 +149,7 @@ def test_fused_masks_are_independent_of_position():
     assert torch.equal(fused_keep_mask(5000, 0.3, 9)[:4999], fused_keep_mask(4999, 0.3, 9))   # a pure f(seed, i)
 
 
+@needs_cc
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 def test_fused_functions_equal_their_meaning_forward_and_backward(dtype):
     """dropout, x + dropout(f) and dropout(relu(h)) with the kernel's mask m: y = m x / (1-p),
@@ -180,6 +188,7 @@ def test_fused_functions_equal_their_meaning_forward_and_backward(dtype):
     assert torch.equal(dropout_add(x, f, drop), x + f) and torch.equal(relu_dropout(f, drop), torch.relu(f))
 
 
+@needs_cc
 def test_fused_dropout_refuses_what_it_cannot_compute():
     with pytest.raises(ValueError, match="float32/bfloat16"):
         FusedDropout(0.1).train()(torch.randn(4, 4, dtype=torch.float64))
@@ -199,6 +208,7 @@ def test_fused_masks_fall_back_to_packed_without_a_compiler(monkeypatch, tmp_pat
         native.library.cache_clear()
 
 
+@needs_cc
 def test_a_kernel_that_does_not_compile_is_named(monkeypatch, tmp_path):
     bad = tmp_path / "dropout.c"
     bad.write_text("void rb_dropout_f32( {\n")
@@ -270,7 +280,7 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
 # ------------------------------------------------------------------------------------------
 # Training with the options
 # ------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("masks", ["packed", "fused"])
+@pytest.mark.parametrize("masks", ["packed", pytest.param("fused", marks=needs_cc)])
 def test_the_fast_path_learns_and_is_deterministic(problem, masks):
     xtr, ytr, xte, yte = problem
     cfg = TrainConfig(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks=masks,
