@@ -17,18 +17,19 @@ default; ``--profile quick`` uses the project's frame table instead.
     .venv/bin/python benchmarks/train_throughput.py            # ~100 s on 2 cores
 
 Measured here (2 cores, Intel Xeon with AMX, 2026-12-15; 97-110 s a run): reference 3,326-3,493
-windows/s; engine fp32 1.10x, bf16+centre 1.81-1.92x, + bf16 master weights 1.94-2.01x, + packed-bit
+windows/s; engine fp32 1.08-1.10x, bf16+centre 1.81-1.92x, + bf16 master weights 1.94-2.01x, + packed-bit
 dropout 2.52-2.68x, + matmul attention 3.06-3.34x, + fused C dropout and C head split/merge ("fast",
 the paper profile's path) 3.55-3.90x; one run per core (both cores, started together at a barrier):
 fp32 1.43-1.53x, bf16+centre 2.60-2.64x, fast 5.17-5.34x. The fast path against bf16+centre:
 vs_bf16_centre=1.99 and 2.02 in two runs (one run per core), 1.88-1.94 per CPU-second of one run --
 at the 2.0 asked, not clear of it. Every option within the seed spread of fp32 (F1 0.610 fp32, 0.620 fast).
 Before the barrier, the one-run-per-core wall included the second process's start-up, which cost
-the short fast runs most (that measurement gave 1.55-1.83).
+the short fast runs most (that measurement gave 1.83 for the same code).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import time
@@ -96,7 +97,7 @@ def _one_run(job):
     torch.manual_seed(seed)
     net, cfg = _net_cfg(opt, batch, epochs, 1)
     fit(net, xtr.subset(np.arange(min(len(ytr), 2 * batch))), ytr[: 2 * batch],
-        TrainConfig(**{**cfg.__dict__, "epochs": 1}), seed=seed, progress=False)   # warm the kernels
+        dataclasses.replace(cfg, epochs=1), seed=seed, progress=False)   # warm the kernels
     torch.manual_seed(seed)
     net, cfg = _net_cfg(opt, batch, epochs, 1)
     barrier.wait()
