@@ -196,7 +196,7 @@ def test_fused_dropout_refuses_what_it_cannot_compute():
 
 def test_fused_masks_fall_back_to_packed_without_a_compiler(monkeypatch, tmp_path):
     """No C compiler: one warning naming why, and the run uses (and is keyed by) packed masks."""
-    native.library.cache_clear()
+    native.reset()
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
     monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "cache"))
     try:
@@ -205,14 +205,34 @@ def test_fused_masks_fall_back_to_packed_without_a_compiler(monkeypatch, tmp_pat
             opts = engine_options("bf16_master", "fused", "matmul", "cpu")
         assert opts["dropout_masks"] == "packed"
     finally:
-        native.library.cache_clear()
+        native.reset()
+
+
+def test_a_failed_build_is_not_retried(monkeypatch, tmp_path):
+    """A broken compiler is asked once per process, not on every dropout call and head split."""
+    log = tmp_path / "calls"
+    cc = tmp_path / "broken-cc"
+    cc.write_text(f"#!/bin/sh\necho called >> {log}\nexit 1\n")
+    cc.chmod(0o755)
+    native.reset()
+    monkeypatch.setenv("CC", str(cc))
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "cache"))
+    try:
+        for _ in range(5):
+            assert "broken-cc" in native.why_unavailable()
+        x = torch.randn(3, 11, 8)
+        assert torch.equal(native.contiguous_copy(x.transpose(0, 1)), x.transpose(0, 1).contiguous())
+        n_calls = len(log.read_text().splitlines())
+        assert n_calls <= 2, f"the compiler ran {n_calls} times"       # --version, then the compile
+    finally:
+        native.reset()
 
 
 @needs_cc
 def test_a_kernel_that_does_not_compile_is_named(monkeypatch, tmp_path):
     bad = tmp_path / "dropout.c"
     bad.write_text("void rb_dropout_f32( {\n")
-    native.library.cache_clear()
+    native.reset()
     monkeypatch.setattr(native, "SOURCE", bad)
     monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "cache"))
     try:
@@ -220,7 +240,7 @@ def test_a_kernel_that_does_not_compile_is_named(monkeypatch, tmp_path):
             native.library()
         assert not list((tmp_path / "cache" / "native").glob("*.so"))      # nothing half-built left
     finally:
-        native.library.cache_clear()
+        native.reset()
 
 
 def test_split_heads_is_the_permuted_copy_and_has_its_gradient():

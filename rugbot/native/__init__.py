@@ -8,8 +8,9 @@ under a temporary name and renamed into place (a killed build leaves nothing), a
 
 Why: ``dropout_masks="fused"`` (rugbot.train) draws, applies and (in backward) recomputes each
 dropout mask in one pass. Profile that motivated it (the paper profile's Transformer step, one
-thread, batch 512, Intel AMX host): the packed-bit masks' ``random_`` (4.8 ms), their integer
-passes (2.9 ms) and the multiplies that apply and scale them (7.8 ms) were 23 % of a 66 ms step.
+thread, batch 512, Intel AMX host, profiled self time 68 ms): the packed-bit masks' ``random_``
+(4.8 ms), their integer passes (2.9 ms) and the ``mul`` / ``mul_`` / ``addcmul`` calls that apply
+and scale them (7.3 ms, a few other multiplies among them) were 22 % of the step.
 """
 from __future__ import annotations
 
@@ -47,9 +48,32 @@ def _cpu_flags() -> str:
     return platform.processor()
 
 
-@lru_cache(maxsize=1)
+_FAILED: list[NativeUnavailable] = []   # a build that failed, remembered for this process
+
+
+def reset() -> None:
+    """Forget the loaded library and a remembered failure (tests change CC / SOURCE / the cache)."""
+    _library.cache_clear()
+    _FAILED.clear()
+
+
 def library() -> ctypes.CDLL:
-    """The compiled kernels (built once per source, compiler and CPU; then read from the cache)."""
+    """The compiled kernels (built once per source, compiler and CPU; then read from the cache).
+
+    A failure is remembered for the process: the engine asks on every head split and dropout
+    call, and a missing or broken compiler must not be re-run each time (measured: the engine
+    tests under ``CC=/nonexistent/cc`` took 40 s re-trying, 12 s remembering)."""
+    if _FAILED:
+        raise _FAILED[0]
+    try:
+        return _library()
+    except NativeUnavailable as e:
+        _FAILED.append(e)
+        raise
+
+
+@lru_cache(maxsize=1)
+def _library() -> ctypes.CDLL:
     from rugbot.cache import cache_dir
     cc = _compiler()
     src = SOURCE.read_bytes()
