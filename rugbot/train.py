@@ -26,8 +26,9 @@ at a profile's scale):
   decisions (16 bits each from SplitMix64, keyed by a seed drawn from torch's generator) drawn and
   applied in one C pass (:mod:`rugbot.native`), with the residual add and the ReLU fused in, and
   recomputed in backward from the seed instead of stored. Profile that motivated it (the paper
-  profile's step with packed masks, one thread, batch 512, 66 ms): the masks' ``random_`` and
-  integer passes were 7.7 ms, the multiplies applying them 7.8 ms; fused, the step is 52-55 ms.
+  profile's step with packed masks, one thread, batch 512, 68 ms of profiled self time): the
+  masks' ``random_`` and integer passes were 7.7 ms, the ``mul`` / ``mul_`` / ``addcmul`` calls
+  applying them 7.3 ms; fused, the step is 52-55 ms (timed, Intel AMX host).
   Without a C compiler :func:`engine_options` warns once and resolves it to ``packed``.
 * ``attention="matmul"`` (Transformer, in :mod:`rugbot.models.transformer`): attention as two
   batched matmuls with the softmax over keys in a key-major layout; at T = 11 PyTorch's CPU
@@ -221,6 +222,14 @@ class PackedDropout(nn.Module):
             return x
         return _PackedDropoutFn.apply(x, self.p)
 
+    def add(self, x: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        """``x + self(f)`` in one pass (training, p > 0; :func:`dropout_add` checks)."""
+        return _PackedDropoutAddFn.apply(x, f, self.p)
+
+    def relu(self, h: torch.Tensor) -> torch.Tensor:
+        """``self(relu(h))`` in one pass (training, p > 0; :func:`relu_dropout` checks)."""
+        return _PackedReluDropoutFn.apply(h, self.p)
+
     def extra_repr(self) -> str:
         return f"p={self.p}, masks=packed"
 
@@ -260,22 +269,18 @@ class _PackedReluDropoutFn(torch.autograd.Function):
 
 
 def dropout_add(x: torch.Tensor, f: torch.Tensor, drop: nn.Module) -> torch.Tensor:
-    """``x + drop(f)``; fused when ``drop`` is a training :class:`PackedDropout`, else exactly that."""
-    if isinstance(drop, FusedDropout) and drop.training and drop.p > 0:
-        if x.shape == f.shape and x.dtype == f.dtype:
-            return _FusedDropoutAddFn.apply(x, f, drop.p)
-        return x + drop(f)                          # broadcasting or mixed dtypes: unfused
+    """``x + drop(f)``; in one pass when ``drop`` is a training :class:`PackedDropout` (or
+    :class:`FusedDropout`), else exactly that."""
     if isinstance(drop, PackedDropout) and drop.training and drop.p > 0:
-        return _PackedDropoutAddFn.apply(x, f, drop.p)
+        return drop.add(x, f)
     return x + drop(f)
 
 
 def relu_dropout(h: torch.Tensor, drop: nn.Module) -> torch.Tensor:
-    """``drop(relu(h))``; fused when ``drop`` is a training :class:`PackedDropout`, else exactly that."""
-    if isinstance(drop, FusedDropout) and drop.training and drop.p > 0:
-        return _FusedReluDropoutFn.apply(h, drop.p)
+    """``drop(relu(h))``; in one pass when ``drop`` is a training :class:`PackedDropout` (or
+    :class:`FusedDropout`), else exactly that."""
     if isinstance(drop, PackedDropout) and drop.training and drop.p > 0:
-        return _PackedReluDropoutFn.apply(h, drop.p)
+        return drop.relu(h)
     return drop(F.relu(h))
 
 
@@ -285,39 +290,47 @@ def relu_dropout(h: torch.Tensor, drop: nn.Module) -> torch.Tensor:
 _NATIVE_SUFFIX = {torch.float32: "f32", torch.bfloat16: "bf16"}
 
 
+def _keep_threshold(p: float) -> int:
+    """A decision keeps when its 16 random bits are below this (keep rate 1 - p within 2^-17)."""
+    return round((1.0 - p) * 65536)
+
+
 def _fused_args(x: torch.Tensor, p: float):
     """(kernel suffix, seed, threshold, scale) for one fused dropout call on ``x``. The seed is
     drawn from torch's generator, so the masks are deterministic for a ``torch.manual_seed``."""
     if x.device.type != "cpu" or x.dtype not in _NATIVE_SUFFIX:
         raise ValueError(f"train.dropout_masks=fused: CPU float32/bfloat16 tensors only, got {x.dtype} on {x.device}")
     seed = int(torch.randint(-2 ** 63, 2 ** 63 - 1, (), dtype=torch.int64)) & (2 ** 64 - 1)
-    return _NATIVE_SUFFIX[x.dtype], seed, round((1.0 - p) * 65536), 1.0 / (1.0 - p)
+    return _NATIVE_SUFFIX[x.dtype], seed, _keep_threshold(p), 1.0 / (1.0 - p)
+
+
+def _kernel(name: str, suf: str, *tensors: torch.Tensor, args=()) -> torch.Tensor:
+    """Run ``rb_<name>_<suf>`` on contiguous ``tensors`` into a fresh output shaped as the first
+    (every fused kernel takes its inputs, the output, the length, then scalars)."""
+    ts = [t.contiguous() for t in tensors]
+    out = torch.empty_like(ts[0])
+    getattr(native.library(), f"rb_{name}_{suf}")(*(t.data_ptr() for t in ts), out.data_ptr(), ts[0].numel(), *args)
+    return out
 
 
 def fused_keep_mask(n: int, p: float, seed: int) -> torch.Tensor:
     """The (n,) bool keep mask the fused kernels apply for ``seed`` (what one call drops)."""
     m = torch.empty(n, dtype=torch.uint8)
-    native.library().rb_keep_mask(m.data_ptr(), n, seed, round((1.0 - p) * 65536))
+    native.library().rb_keep_mask(m.data_ptr(), n, seed, _keep_threshold(p))
     return m.bool()
 
 
 class _FusedDropoutFn(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x, p):
-        x = x.contiguous()
         suf, seed, th, scale = _fused_args(x, p)
-        y = torch.empty_like(x)
-        getattr(native.library(), f"rb_dropout_{suf}")(x.data_ptr(), y.data_ptr(), x.numel(), seed, th, scale)
         ctx.args = (suf, seed, th, scale)
-        return y
+        return _kernel("dropout", suf, x, args=(seed, th, scale))
 
     @staticmethod
     def backward(ctx, g):
-        suf, seed, th, scale = ctx.args
-        g = g.contiguous()
-        gx = torch.empty_like(g)              # the same kernel, the same seed: the forward's mask
-        getattr(native.library(), f"rb_dropout_{suf}")(g.data_ptr(), gx.data_ptr(), g.numel(), seed, th, scale)
-        return gx, None
+        suf, *args = ctx.args              # the same kernel, the same seed: the forward's mask
+        return _kernel("dropout", suf, g, args=args), None
 
 
 class _FusedDropoutAddFn(torch.autograd.Function):
@@ -325,21 +338,14 @@ class _FusedDropoutAddFn(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x, f, p):
-        x, f = x.contiguous(), f.contiguous()
         suf, seed, th, scale = _fused_args(f, p)
-        y = torch.empty_like(x)
-        getattr(native.library(), f"rb_dropout_add_{suf}")(x.data_ptr(), f.data_ptr(), y.data_ptr(), x.numel(),
-                                                            seed, th, scale)
         ctx.args = (suf, seed, th, scale)
-        return y
+        return _kernel("dropout_add", suf, x, f, args=(seed, th, scale))
 
     @staticmethod
     def backward(ctx, g):
-        suf, seed, th, scale = ctx.args
-        g = g.contiguous()
-        gf = torch.empty_like(g)
-        getattr(native.library(), f"rb_dropout_{suf}")(g.data_ptr(), gf.data_ptr(), g.numel(), seed, th, scale)
-        return g, gf, None
+        suf, *args = ctx.args
+        return g, _kernel("dropout", suf, g, args=args), None
 
 
 class _FusedReluDropoutFn(torch.autograd.Function):
@@ -347,10 +353,8 @@ class _FusedReluDropoutFn(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, h, p):
-        h = h.contiguous()
         suf, seed, th, scale = _fused_args(h, p)
-        y = torch.empty_like(h)
-        getattr(native.library(), f"rb_relu_dropout_{suf}")(h.data_ptr(), y.data_ptr(), h.numel(), seed, th, scale)
+        y = _kernel("relu_dropout", suf, h, args=(seed, th, scale))
         ctx.save_for_backward(y)
         ctx.args = (suf, scale)
         return y
@@ -359,11 +363,7 @@ class _FusedReluDropoutFn(torch.autograd.Function):
     def backward(ctx, g):
         (y,) = ctx.saved_tensors
         suf, scale = ctx.args
-        g = g.contiguous()
-        gh = torch.empty_like(g)
-        getattr(native.library(), f"rb_relu_dropout_bwd_{suf}")(g.data_ptr(), y.data_ptr(), gh.data_ptr(), g.numel(),
-                                                                 scale)
-        return gh, None
+        return _kernel("relu_dropout_bwd", suf, g, y, args=(scale,)), None
 
 
 class FusedDropout(PackedDropout):
@@ -375,6 +375,14 @@ class FusedDropout(PackedDropout):
         if not self.training or self.p == 0.0:
             return x
         return _FusedDropoutFn.apply(x, self.p)
+
+    def add(self, x: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+        if x.shape == f.shape and x.dtype == f.dtype:
+            return _FusedDropoutAddFn.apply(x, f, self.p)
+        return x + self(f)                          # broadcasting or mixed dtypes: unfused
+
+    def relu(self, h: torch.Tensor) -> torch.Tensor:
+        return _FusedReluDropoutFn.apply(h, self.p)
 
     def extra_repr(self) -> str:
         return f"p={self.p}, masks=fused"

@@ -94,7 +94,8 @@ class _SplitHeads(torch.autograd.Function):
     whose backward stacks the n gradients (one ``cat``) and then copies them back to the
     projection's layout; here the backward writes each gradient straight into that layout.
     Profile that motivated it (the paper profile's step, one thread, batch 512): the stack was
-    2.7 ms and the copy back 2.5 ms of a 55 ms step."""
+    2.7 ms and the copy back 2.5 ms of a 67 ms step with packed masks; torch moved these blocks
+    at about 2 GB/s (1.4 MB in 0.67 ms)."""
 
     @staticmethod
     def forward(ctx, qkv, n, h):
