@@ -2,8 +2,9 @@
 
 ``benchmarks/train_throughput.py`` measures the engine's speed options on small data. This one
 asks the question that matters for the committed paper run: at the profile's scale, does the
-mixed Transformer trained with the profile's options (``params/paper.yaml``: bf16 autocast and
-centre-token-only last layer) score like the paper's exact path (fp32, full last layer), and how
+mixed Transformer trained with the profile's options (``params/paper.yaml``: precision auto, the
+centre-token-only last layer, fused dropout masks, matmul attention) score like the paper's exact
+path (fp32, full last layer, torch's dropout, SDPA), and how
 much faster is it? Both are trained for every seed of ``train.seeds`` through the run store, so
 runs already there (the paper run's, an earlier fp32 notebook run) are read, not retrained; the
 reported seconds are each run's own measured training wall time (``RunResult.wall_s``).
@@ -28,6 +29,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from rugbot import data, params as params_mod, runs  # noqa: E402
+from rugbot.train import resolve_device, resolve_precision  # noqa: E402
 
 
 def faithful(p: params_mod.Params) -> params_mod.Params:
@@ -38,7 +40,8 @@ def faithful(p: params_mod.Params) -> params_mod.Params:
 
 def tag(q: params_mod.Params) -> str:
     t = q.train
-    return "+".join([t.precision] + (["centre"] if t.center_token_only else [])
+    prec = resolve_precision(t.precision, resolve_device(t.device))     # what auto is on this machine
+    return "+".join([prec] + (["centre"] if t.center_token_only else [])
                     + ([t.dropout_masks] if t.dropout_masks != "torch" else []) + (["matmul"] if t.attention == "matmul" else []))
 
 

@@ -22,7 +22,6 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
 
 from rugbot import params as P  # noqa: E402
 from rugbot.sim import table as D  # noqa: E402

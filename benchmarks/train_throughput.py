@@ -42,7 +42,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from rugbot import metrics, toy  # noqa: E402
 from rugbot.models.transformer import TransformerNet, sinusoidal  # noqa: E402
-from rugbot.train import TrainConfig, class_weights, cpu_has_bf16, fit, predict_logits  # noqa: E402
+from rugbot.train import TrainConfig, class_weights, cpu_has_bf16, fit, predict_logits, resolve_precision  # noqa: E402
 from rugbot.windows import from_frame_table  # noqa: E402
 
 
@@ -162,8 +162,12 @@ def main(argv=None):
                "master+center": ("bf16_master", True, "torch", "sdpa"),
                "master+center+packed": ("bf16_master", True, "packed", "sdpa"),
                "master+center+packed+matmul": ("bf16_master", True, "packed", "matmul"),
-               # the paper profile's path: dropout drawn, applied and recomputed in one C pass
-               "fast": ("bf16_master", True, "fused", "matmul")}
+               # the paper profile's path: dropout drawn, applied and recomputed in one C pass, in
+               # each precision; precision: auto picks bf16_master where the CPU has native bf16
+               # (avx512_bf16 / AMX), else fp32 (bf16 is emulated there): that one is "fast"
+               "fast bf16_master": ("bf16_master", True, "fused", "matmul"),
+               "fast fp32": ("fp32", True, "fused", "matmul")}
+    fast = f"fast {resolve_precision('auto', 'cpu')}"
     res = {n: {"wps": [], "cpu": [], "f1": []} for n in ["reference", *options]}
     xw = xtr.batch(np.arange(len(xtr)))                   # the reference's materialised windows
     for seed in range(args.seeds):
@@ -181,7 +185,7 @@ def main(argv=None):
     for r in res.values():
         r["wps"], r["cpu"] = float(np.median(r["wps"])), float(np.median(r["cpu"]))
     if args.threads > 1:          # "one run per core": the seeds run side by side, one thread each
-        for name in ("fp32", "bf16+center", "fast"):
+        for name in ("fp32", "bf16+center", "fast bf16_master", "fast fp32"):
             wps, f1s = per_core(xtr, ytr, xte, yte, options[name], args)
             res[f"{name} per-core"] = {"wps": wps, "cpu": float("nan"), "f1": f1s}
     ref, ref_cpu = res["reference"]["wps"], res["reference"]["cpu"]
@@ -205,19 +209,24 @@ def main(argv=None):
     best = max((n for n in res if res[n]["match"]), key=lambda n: res[n]["wps"])
     total = time.perf_counter() - t_start
     print(f"best matching option: {best}; total {total:.0f} s")
-    tag = lambda n: n.replace("+", "_").replace(" per-core", "_percore")   # noqa: E731
+    tag = lambda n: n.replace("+", "_").replace(" per-core", "_percore").replace(" ", "_")   # noqa: E731
     parity = " ".join(f"parity_{tag(n)}={'yes' if r['match'] else 'no'}" for n, r in res.items() if n != "fp32")
     f1 = " ".join(f"f1_{tag(n)}={np.mean(r['f1']):.3f}" for n, r in res.items())
     percore = f"fp32_percore_ratio={res['fp32 per-core']['wps'] / ref:.2f} " if "fp32 per-core" in res else ""
     # the engine's fast path against today's bf16 + centre path: one run per core, all cores (the
     # way the grid trains), and per process-CPU-second of a single run
-    if "fast per-core" in res:
-        vs = res["fast per-core"]["wps"] / res["bf16+center per-core"]["wps"]
+    # (and against fp32 + centre, the same function without any engine option, for hosts where
+    # bf16 + centre is emulated and so a weak baseline)
+    if f"{fast} per-core" in res:
+        vs = res[f"{fast} per-core"]["wps"] / res["bf16+center per-core"]["wps"]
     else:
-        vs = res["fast"]["wps"] / res["bf16+center"]["wps"]
-    vs_cpu = res["fast"]["cpu"] / res["bf16+center"]["cpu"]
-    print(f"fast path vs bf16+center: {vs:.2f}x in total (one run per core), {vs_cpu:.2f}x per CPU-second of one run")
-    percore += f"vs_bf16_centre={vs:.2f} vs_bf16_centre_cpu={vs_cpu:.2f} "
+        vs = res[fast]["wps"] / res["bf16+center"]["wps"]
+    vs_cpu = res[fast]["cpu"] / res["bf16+center"]["cpu"]
+    vs_center = res[fast]["wps"] / res["center"]["wps"]
+    print(f"fast path ({fast}, what precision: auto picks here) vs bf16+center: {vs:.2f}x in total (one run per "
+          f"core), {vs_cpu:.2f}x per CPU-second of one run; vs fp32+center {vs_center:.2f}x (one run, 2 threads)")
+    percore += (f"fast={fast.replace(' ', '_')} vs_bf16_centre={vs:.2f} vs_bf16_centre_cpu={vs_cpu:.2f} "
+                f"vs_fp32_centre={vs_center:.2f} ")
     print(f"RESULT train_throughput {res[best]['wps']:.0f} windows/s ratio={res[best]['wps'] / ref:.2f} "
           f"fp32_ratio={res['fp32']['wps'] / ref:.2f} best={best.replace(' ', '_')} reference={ref:.0f} {percore}"
           f"fp32_cpu_ratio={res['fp32']['cpu'] / ref_cpu:.2f} {parity} {f1} threads={args.threads} seconds={total:.0f}")

@@ -82,7 +82,7 @@ train:                      # §2.4
   # measured speed options (not the paper's; the paper's path is fp32 / false / torch / sdpa):
   # F1 parity over the three seeds and speed-up in benchmarks/precision_parity.py, per option
   # on small data in benchmarks/train_throughput.py; why each exists: rugbot/train.py
-  precision: bf16_master    # bf16 compute from fp32 master weights cast once a step
+  precision: auto           # bf16 compute from fp32 master weights where the CPU has native bf16 (avx512_bf16/AMX), else fp32 (bf16 is emulated there, half the speed)
   center_token_only: true   # last layer: the centre token only (the same function)
   dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)
   attention: matmul         # attention as two batched matmuls, softmax over keys key-major (same function)

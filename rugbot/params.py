@@ -235,9 +235,11 @@ class TrainParams(_Section):
         if dup:
             raise ValueError(f"seed(s) {dup} listed twice (each seed is one run)")
         return v
-    precision: Literal["fp32", "bf16", "bf16_master"] = Field(
+    precision: Literal["fp32", "bf16", "bf16_master", "auto"] = Field(
         "fp32", description="fp32 is the paper's; bf16 = per-op autocast; bf16_master = bf16 compute from fp32 master "
-                            "weights cast once a step (named speed options, rugbot/train.py)")
+                            "weights cast once a step; auto = bf16_master where the CPU has native bf16 "
+                            "(avx512_bf16/AMX), else fp32, and bf16 autocast on CUDA (named speed options, "
+                            "rugbot/train.py)")
     center_token_only: bool = Field(False, description="Transformer: compute only the centre token in the last layer")
     dropout_masks: Literal["torch", "packed", "fused"] = Field(
         "torch", description="Transformer dropout masks: torch's Bernoulli; the same Bernoulli(1-p) from packed random "

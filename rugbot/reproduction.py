@@ -316,6 +316,10 @@ def _training_line(params: Params) -> str:
         " -- a named stabilising option, not the paper's (the last epoch's); why, and every option's seed spread: "
         "notebook 07."))
     shown = ", ".join(f"`train.{k}: {str(v).lower() if isinstance(v, bool) else v}`" for k, (v, _) in opts.items())
+    if t.precision == "auto":            # say what it resolved to on the machine that ran it
+        from rugbot.train import resolve_device, resolve_precision
+        shown = shown.replace("`train.precision: auto`",
+                              f"`train.precision: auto` (here {resolve_precision('auto', resolve_device(t.device))})")
     if all(v == faithful for v, faithful in opts.values()):
         return f"Training: {shown} (the paper's fp32 path), device `{t.device}`." + kept
     return (f"Training: {shown}, device `{t.device}` -- measured speed options, not the paper's; their speed and F1 parity "

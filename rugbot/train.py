@@ -19,6 +19,9 @@ at a profile's scale):
   the fp32 weights, which Adam updates. Profile that motivated it (one bf16-autocast Transformer
   step, batch 512, one thread): autocast's per-op casts were 246 ``aten::copy_`` calls a step,
   17.6 % of its time.
+* ``precision="auto"``: ``bf16_master`` where the CPU has native bf16, ``fp32`` where it would
+  be emulated (half the speed there), CUDA bf16 autocast on a GPU (:func:`resolve_precision`).
+  The run's key holds the resolved precision, so the two never stand in for each other.
 * ``dropout_masks="packed"`` (Transformer): :class:`PackedDropout`, the same Bernoulli(1 - p)
   keep mask drawn from random bits packed four to an int64 (15 bits a decision) instead of one
   float per element. Same profile: ``aten::bernoulli_`` was 22 % of the step.
@@ -146,9 +149,24 @@ def resolve_device(device: str, cuda_available: bool | None = None) -> str:
     return ("cuda" if have else "cpu") if device == "auto" else device
 
 
+def resolve_precision(precision: str, device: str) -> str:
+    """``auto`` -> the fastest precision with F1 parity on ``device``: CUDA bf16 autocast on a GPU,
+    ``bf16_master`` on a CPU with native bf16 (avx512_bf16 / AMX), else ``fp32``. Why: without
+    native bf16 the CPU emulates it, and the paper profile's Transformer step ran at half the speed
+    of fp32 (benchmarks/train_throughput.py, 2 cores, Intel Xeon without AMX: "fast" bf16_master
+    1,896 windows/s one run per core, the same path in fp32 4,003)."""
+    if precision != "auto":
+        return precision
+    if device == "cuda":
+        return "bf16"
+    return "bf16_master" if cpu_has_bf16() else "fp32"
+
+
 def engine_options(precision: str, dropout_masks: str, attention: str, device: str) -> dict:
-    """The options a run actually uses on ``device``: on CUDA the CPU-only tricks are left out
-    (bf16_master -> CUDA bf16 autocast, torch dropout, SDPA attention)."""
+    """The options a run actually uses on ``device``: ``precision: auto`` resolved
+    (:func:`resolve_precision`); on CUDA the CPU-only tricks are left out (bf16_master -> CUDA bf16
+    autocast, torch dropout, SDPA attention)."""
+    precision = resolve_precision(precision, device)
     if device == "cuda":
         return {"precision": "fp32" if precision == "fp32" else "bf16", "dropout_masks": "torch",
                 "attention": "sdpa", "device": "cuda"}

@@ -342,6 +342,23 @@ def test_on_cuda_the_cpu_tricks_are_left_out():
     assert engine_options("bf16_master", "fused", "matmul", "cuda")["dropout_masks"] == "torch"
 
 
+def test_auto_precision_is_bf16_only_where_the_machine_computes_it(monkeypatch):
+    """auto: bf16 master weights with native bf16, fp32 where the CPU would emulate bf16, CUDA
+    autocast on a GPU; the run key holds what it resolved to."""
+    from rugbot import train
+    p = load("quick", overrides={"train.precision": "auto", "train.device": "cpu"})
+    keys = {}
+    for native_bf16, want in ((True, "bf16_master"), (False, "fp32")):
+        monkeypatch.setattr(train, "cpu_has_bf16", lambda v=native_bf16: v)
+        assert engine_options("auto", "torch", "sdpa", "cpu")["precision"] == want
+        t = models.train_params("transformer", p)
+        assert t["precision"] == want
+        keys[want] = runs.stable_hash(t)
+        assert engine_options("auto", "torch", "sdpa", "cuda")["precision"] == "bf16"
+        assert engine_options("fp32", "torch", "sdpa", "cpu")["precision"] == "fp32"   # explicit stays
+    assert keys["bf16_master"] != keys["fp32"]
+
+
 def test_runs_are_keyed_by_the_device_and_the_options_a_model_uses():
     p = load("quick")
     df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)

@@ -130,7 +130,6 @@ def test_labelling_session_marks_boundaries_and_saves_a_file_the_loader_accepts(
 # the surrogate demonstrator's motion and labels (no rendering)
 # ---------------------------------------------------------------------------------------------
 def test_demonstrator_timeline_follows_the_fsm_and_moves_like_a_person():
-    rng = np.random.default_rng(0)
     rp = params.load("paper").recordings
     lengths, redone = [], 0
     for seed in range(12):

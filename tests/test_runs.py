@@ -168,7 +168,7 @@ def test_a_broken_or_misplaced_store_entry_is_never_used_but_recomputed(store, t
     if damage == "truncate":
         path.write_bytes(blob[: len(blob) // 2])
     elif damage == "flip":                       # one byte of the payload changed, the zip still readable
-        other = runs.run(runs.make_spec(p, table, "logreg_frame", seed=1), table, progress=False)
+        runs.run(runs.make_spec(p, table, "logreg_frame", seed=1), table, progress=False)   # another entry beside it
         import zipfile
         with zipfile.ZipFile(path) as z:
             members = {n: z.read(n) for n in z.namelist()}
@@ -176,7 +176,6 @@ def test_a_broken_or_misplaced_store_entry_is_never_used_but_recomputed(store, t
         with zipfile.ZipFile(path, "w") as z:
             for n, b in members.items():
                 z.writestr(n, b)
-        del other
     elif damage == "garbage":
         path.write_bytes(os.urandom(2000))
     elif damage == "empty":
