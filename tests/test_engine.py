@@ -243,6 +243,29 @@ def test_a_kernel_that_does_not_compile_is_named(monkeypatch, tmp_path):
         native.reset()
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
+def test_centre_query_bmm_has_autograd_s_gradients_bitwise(dtype):
+    """_Bmm's outer-product gradients (inner dimension 1) are autograd's bmm gradients, bit for bit."""
+    from rugbot.models.transformer import _Bmm
+    g = torch.Generator().manual_seed(0)
+    for sa, sb in (((64, 11, 8), (64, 8, 1)), ((64, 1, 11), (64, 11, 8)), ((64, 11, 8), (64, 8, 11))):
+        a0 = torch.randn(*sa, generator=g).to(dtype)
+        b0 = torch.randn(*sb, generator=g).to(dtype)
+        go = torch.randn(sa[0], sa[1], sb[2], generator=g).to(dtype)
+        outs = []
+        for f in (torch.bmm, _Bmm.apply):
+            a, b = a0.clone().requires_grad_(), b0.clone().requires_grad_()
+            y = f(a, b)
+            y.backward(go)
+            outs.append((y, a.grad, b.grad))
+        for ref, got in zip(*outs):
+            assert torch.equal(ref, got)
+    a = torch.randn(6, 5, 3, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(6, 3, 1, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(_Bmm.apply, (a, b))
+    assert torch.autograd.gradcheck(_Bmm.apply, (b.transpose(1, 2).detach().requires_grad_(), a.transpose(1, 2)))
+
+
 def test_split_heads_is_the_permuted_copy_and_has_its_gradient():
     B, T, h, dh = 5, 11, 4, 8
     for n in (2, 3):

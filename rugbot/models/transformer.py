@@ -15,6 +15,8 @@ contiguous dimension. Profile that motivated it (one thread, batch 512, T = 11, 
 score matrices): ``softmax(dim=-1)`` 4.5 ms forward, over the leading dimension 0.23 ms. Its
 attention-probability dropout is ``self.attn_drop`` (an ``nn.Dropout``), so packed-bit masks
 (``rugbot.train.PackedDropout``) reach it too; with SDPA the probabilities use torch's own dropout.
+With both options, the centre query's two ``bmm``s take their outer-product gradients as broadcast
+multiplies (:class:`_Bmm`), bitwise the same as autograd's and 15x faster there.
 """
 from __future__ import annotations
 
@@ -79,12 +81,42 @@ class EncoderLayer(nn.Module):
         else:                                                     # centre query only
             q = F.linear(x[:, center:center + 1], W[:d], b[:d]).view(B, 1, h, dh).transpose(1, 2).reshape(B * h, 1, dh)
             k, v = _SplitHeads.apply(F.linear(x, W[d:], b[d:]), 2, h)
-        s = torch.bmm(k, q.transpose(1, 2)).mul_(1.0 / math.sqrt(dh))   # (BH, Tk, Tq)
+        bmm = torch.bmm if center is None else _Bmm.apply         # Tq = 1: outer-product gradients
+        s = bmm(k, q.transpose(1, 2)).mul_(1.0 / math.sqrt(dh))   # (BH, Tk, Tq)
         s = s.transpose(0, 1).contiguous()                          # (Tk, BH, Tq): keys leading
         p = torch.softmax(s, dim=0, dtype=torch.float32).to(q.dtype)
         p = self.attn_drop(p)
-        a = torch.bmm(p.permute(1, 2, 0), v)                        # (BH, Tq, dh)
+        a = bmm(p.permute(1, 2, 0), v)                              # (BH, Tq, dh)
         return _MergeHeads.apply(a, h)                              # (B, Tq, d)
+
+
+class _Bmm(torch.autograd.Function):
+    """``torch.bmm(a, b)`` whose backward computes a gradient whose inner dimension is 1 as a
+    broadcast multiply instead of a bmm over that dimension, and the other as autograd does.
+
+    With the centre query only (Tq = 1), both ``bmm``s of the attention have such a gradient
+    (keys: dS (BH, Tk, 1) x q (BH, 1, dh); values: P^T (BH, Tk, 1) x dA (BH, 1, dh)), an outer
+    product per head. A product over one term is that one product, rounded once either way, so
+    the result is bitwise autograd's (tests check it). Profile that motivated it (the paper
+    profile's step in fp32, one thread, batch 512, Intel Xeon without AMX): those two bmm calls
+    were 16 ms of a 258 ms step, 6.2 %, the most expensive op of the step."""
+
+    @staticmethod
+    def forward(ctx, a, b):
+        ctx.save_for_backward(a, b)
+        return torch.bmm(a, b)
+
+    @staticmethod
+    def backward(ctx, g):
+        a, b = ctx.saved_tensors
+        ga = gb = None
+        if ctx.needs_input_grad[0]:                   # g (B, n, m) @ b^T (B, m, k)
+            bt = b.transpose(1, 2)
+            ga = g * bt if g.shape[2] == 1 else torch.bmm(g, bt)
+        if ctx.needs_input_grad[1]:                   # a^T (B, k, n) @ g (B, n, m)
+            at = a.transpose(1, 2)
+            gb = at * g if g.shape[1] == 1 else torch.bmm(at, g)
+        return ga, gb
 
 
 class _SplitHeads(torch.autograd.Function):
