@@ -99,7 +99,9 @@ class _Bmm(torch.autograd.Function):
     product per head. A product over one term is that one product, rounded once either way, so
     the result is bitwise autograd's (tests check it). Profile that motivated it (the paper
     profile's step in fp32, one thread, batch 512, Intel Xeon without AMX): those two bmm calls
-    were 16 ms of a 258 ms step, 6.2 %, the most expensive op of the step."""
+    were 16 ms of a 258 ms step, 6.2 %, the most expensive op of the step; one such bmm alone took
+    7.1 ms, the multiply 0.28 ms. Timed in one process, eight alternating blocks of ten steps:
+    median 224 ms a step with autograd's bmm, 213 ms with this."""
 
     @staticmethod
     def forward(ctx, a, b):
