@@ -25,6 +25,11 @@ vs_bf16_centre=1.99 and 2.02 in two runs (one run per core), 1.88-1.94 per CPU-s
 at the 2.0 asked, not clear of it. Every option within the seed spread of fp32 (F1 0.610 fp32, 0.620 fast).
 Before the barrier, the one-run-per-core wall included the second process's start-up, which cost
 the short fast runs most (that measurement gave 1.83 for the same code).
+
+Measured on a 2-core Intel Xeon without AMX or avx512_bf16 (2026-12-16; 427-476 s a run), where
+bf16 is emulated: reference 1,105-1,671 windows/s (the host is noisy); one run per core, bf16 +
+centre 1,531-1,566, the fast path in bf16_master 1,887-1,929 and in fp32 4,336-4,447, so "fast"
+is fast fp32 there (precision: auto), vs_bf16_centre=2.77-2.90 and vs_fp32_centre=1.36-1.41.
 """
 from __future__ import annotations
 
