@@ -70,6 +70,7 @@ import os
 import time
 import warnings
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 import torch
@@ -97,8 +98,10 @@ def class_weights(y: np.ndarray, n_classes: int = N_CLASSES) -> np.ndarray:
     return (counts.sum() / (n_classes * counts)).astype(np.float32)
 
 
+@lru_cache(maxsize=1)
 def cpu_has_bf16() -> bool:
-    """True when the CPU has native bf16 arithmetic (avx512_bf16 or AMX), where bf16 autocast pays."""
+    """True when the CPU has native bf16 arithmetic (avx512_bf16 or AMX), where bf16 autocast pays
+    (read once: ``precision: auto`` asks for every run spec)."""
     try:
         flags = open("/proc/cpuinfo").read()
     except OSError:
