@@ -382,6 +382,15 @@ def test_auto_precision_is_bf16_only_where_the_machine_computes_it(monkeypatch):
     assert keys["bf16_master"] != keys["fp32"]
 
 
+def test_the_report_says_what_auto_precision_was(monkeypatch):
+    from rugbot import reproduction, train
+    p = load("paper", overrides={"train.device": "cpu"})
+    assert p.train.precision == "auto"                   # the paper profile's choice
+    for native_bf16, want in ((True, "bf16_master"), (False, "fp32")):
+        monkeypatch.setattr(train, "cpu_has_bf16", lambda v=native_bf16: v)
+        assert f"`train.precision: auto` (here {want})" in reproduction._training_line(p)
+
+
 def test_runs_are_keyed_by_the_device_and_the_options_a_model_uses():
     p = load("quick")
     df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)
