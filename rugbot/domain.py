@@ -95,15 +95,29 @@ def domain_windows(ft: pd.DataFrame, columns, width: int, per_domain: int, seed:
     return X, (dom[rows] == "real").astype(np.int64), keys[rows]
 
 
-def grouped_auc(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5, n_boot: int = 1000,
-                seed: int = 0, max_iter: int = 200) -> tuple[float, float, float]:
-    """Out-of-fold ROC AUC of gradient-boosted trees (folds grouped by ``groups``) and its 95% bootstrap interval.
-
-    The interval resamples recordings (groups) with replacement, keeping every window of a
-    drawn recording, so it reflects how many independent recordings the score rests on.
-    """
+def _fold_scores(X: np.ndarray, y: np.ndarray, tr: np.ndarray, te: np.ndarray, seed: int, max_iter: int) -> np.ndarray:
+    """P(real) of the ``te`` windows from gradient-boosted trees fit on the ``tr`` windows."""
     from sklearn.ensemble import HistGradientBoostingClassifier
-    from sklearn.metrics import roc_auc_score
+    from threadpoolctl import threadpool_limits
+
+    # one OpenMP thread: on a busy 2-core machine spinning threads make the trees 30x slower, not faster
+    with threadpool_limits(limits=1, user_api="openmp"):
+        clf = HistGradientBoostingClassifier(max_iter=max_iter, random_state=seed)
+        clf.fit(X[tr], y[tr])
+        return clf.predict_proba(X[te])[:, 1]
+
+
+def _fold_task(task):
+    return _fold_scores(*task)
+
+
+def _init_worker(parent_pid: int) -> None:
+    from rugbot.workers import die_with_parent
+    die_with_parent(parent_pid)
+
+
+def _folds(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int):
+    """GroupKFold's (train, test) index pairs, after checking there is something to classify."""
     from sklearn.model_selection import GroupKFold
 
     if len(np.unique(y)) < 2:
@@ -111,15 +125,37 @@ def grouped_auc(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5
     n_groups = len(np.unique(groups))
     if n_groups < folds:
         raise ValueError(f"domain classifier: {n_groups} recordings, fewer than {folds} folds")
-    from threadpoolctl import threadpool_limits
+    return list(GroupKFold(n_splits=folds).split(X, y, groups))
 
-    score = np.zeros(len(y), dtype=np.float64)
-    # one OpenMP thread: on a busy 2-core machine spinning threads make the trees 30x slower, not faster
-    with threadpool_limits(limits=1, user_api="openmp"):
-        for tr, te in GroupKFold(n_splits=folds).split(X, y, groups):
-            clf = HistGradientBoostingClassifier(max_iter=max_iter, random_state=seed)
-            clf.fit(X[tr], y[tr])
-            score[te] = clf.predict_proba(X[te])[:, 1]
+
+def _out_of_fold(jobs: list, workers: int) -> list[np.ndarray]:
+    """Every (X, y, groups, folds, seed, max_iter) job's out-of-fold scores. With ``workers`` > 1
+    every fold of every job is one task of one pool of one-thread processes (the same fits, so the
+    same scores): the trees' fits are the whole cost (37.6 s of notebook 06 at paper scale, one core)."""
+    tasks, where = [], []
+    for j, (X, y, groups, folds, seed, max_iter) in enumerate(jobs):
+        for tr, te in _folds(X, y, groups, folds):
+            tasks.append((X, y, tr, te, seed, max_iter))
+            where.append((j, te))
+    if workers > 1 and len(tasks) > 1:
+        import os
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+        with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn"),
+                                 initializer=_init_worker, initargs=(os.getpid(),)) as ex:
+            parts = list(ex.map(_fold_task, tasks))
+    else:
+        parts = [_fold_task(t) for t in tasks]
+    scores = [np.zeros(len(y), dtype=np.float64) for _, y, *_ in jobs]
+    for (j, te), sc in zip(where, parts):
+        scores[j][te] = sc
+    return scores
+
+
+def _auc_ci(y: np.ndarray, score: np.ndarray, groups: np.ndarray, n_boot: int, seed: int) -> tuple[float, float, float]:
+    """ROC AUC and its 95% interval from resampling recordings (groups) with replacement."""
+    from sklearn.metrics import roc_auc_score
+
     auc = float(roc_auc_score(y, score))
     if not n_boot:
         return auc, np.nan, np.nan
@@ -137,20 +173,35 @@ def grouped_auc(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5
     return auc, float(lo), float(hi)
 
 
+def grouped_auc(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5, n_boot: int = 1000,
+                seed: int = 0, max_iter: int = 200, workers: int = 1) -> tuple[float, float, float]:
+    """Out-of-fold ROC AUC of gradient-boosted trees (folds grouped by ``groups``) and its 95% bootstrap interval.
+
+    The interval resamples recordings (groups) with replacement, keeping every window of a
+    drawn recording, so it reflects how many independent recordings the score rests on.
+    ``workers`` > 1 fits the folds in that many one-thread processes (the same result).
+    """
+    (score,) = _out_of_fold([(X, y, groups, folds, seed, max_iter)], workers)
+    return _auc_ci(y, score, groups, n_boot, seed)
+
+
 def domain_classifier(ft: pd.DataFrame, width: int = 11, per_domain: int = 20_000, feature_sets=None,
                       folds: int = 5, n_boot: int = 200, seed: int = 0, max_iter: int = 200,
-                      single_frames: bool = True) -> pd.DataFrame:
+                      single_frames: bool = True, workers: int = 1) -> pd.DataFrame:
     """``features, auc, auc_ci_low, auc_ci_high``: how separable the domains are on each set of shared columns.
 
     One row per feature set on W-frame windows (what the models see), and one on single frames.
+    ``workers`` > 1: every fold of every set in one pool of that many one-thread processes (the
+    same numbers, in about 1 / workers of the time).
     """
     sets = [(f"{name}, {width}-frame windows", cols, width) for name, cols in (feature_sets or FEATURE_SETS).items()]
     if single_frames:     # the same on single frames: what one frame alone gives away
         sets.append(("all real-available (x, y, vx, vy, engaged), single frames", SHARED, 1))
+    data = [domain_windows(ft, cols, w, per_domain, seed) for _, cols, w in sets]
+    scores = _out_of_fold([(X, y, g, folds, seed, max_iter) for X, y, g in data], workers)
     rows = []
-    for name, cols, w in sets:
-        X, y, g = domain_windows(ft, cols, w, per_domain, seed)
-        auc, lo, hi = grouped_auc(X, y, g, folds=folds, n_boot=n_boot, seed=seed, max_iter=max_iter)
+    for (name, _, _), (X, y, g), score in zip(sets, data, scores):
+        auc, lo, hi = _auc_ci(y, score, g, n_boot, seed)
         rows.append({"features": name, "auc": auc, "auc_ci_low": lo, "auc_ci_high": hi,
                      "windows (sim, real)": f"{int((y == 0).sum()):,}, {int((y == 1).sum()):,}"})
     return pd.DataFrame(rows)

@@ -39,6 +39,10 @@ def test_classifier_separates_different_domains_and_not_one_domain():
     assert apart["auc"].iloc[0] > 0.9 and apart["auc_ci_low"].iloc[0] > 0.75
     assert abs(same["auc"].iloc[0] - 0.5) < 0.15
     assert same["auc_ci_low"].iloc[0] <= same["auc"].iloc[0] <= same["auc_ci_high"].iloc[0]
+    # the folds of every set fit in two one-thread processes: the same fits, the same table
+    two = domain.domain_classifier(toy_table(0.15), width=5, feature_sets={**feats, "velocity": ("hook_vx", "hook_vy")},
+                                   n_boot=50, max_iter=50, single_frames=False, workers=2)
+    assert two.iloc[:1].equals(apart)
 
 
 def test_folds_are_grouped_by_recording():
