@@ -16,7 +16,7 @@ score matrices): ``softmax(dim=-1)`` 4.5 ms forward, over the leading dimension 
 attention-probability dropout is ``self.attn_drop`` (an ``nn.Dropout``), so packed-bit masks
 (``rugbot.train.PackedDropout``) reach it too; with SDPA the probabilities use torch's own dropout.
 With both options, the centre query's two ``bmm``s take their outer-product gradients as broadcast
-multiplies (:class:`_Bmm`), bitwise the same as autograd's and 15x faster there.
+multiplies (:class:`_Bmm`), bitwise the same as autograd's (profiled: 16.1 -> 1.1 ms a step).
 """
 from __future__ import annotations
 

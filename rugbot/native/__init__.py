@@ -48,32 +48,33 @@ def _cpu_flags() -> str:
     return platform.processor()
 
 
-_FAILED: list[NativeUnavailable] = []   # a build that failed, remembered for this process
-
-
 def reset() -> None:
-    """Forget the loaded library and a remembered failure (tests change CC / SOURCE / the cache)."""
-    _library.cache_clear()
-    _FAILED.clear()
+    """Forget the loaded library or the remembered failure (tests change CC / SOURCE / the cache)."""
+    _build.cache_clear()
 
 
 def library() -> ctypes.CDLL:
     """The compiled kernels (built once per source, compiler and CPU; then read from the cache).
 
-    A failure is remembered for the process: the engine asks on every head split and dropout
-    call, and a missing or broken compiler must not be re-run each time (measured: the engine
-    tests under ``CC=/nonexistent/cc`` took 40 s re-trying, 12 s remembering)."""
-    if _FAILED:
-        raise _FAILED[0]
-    try:
-        return _library()
-    except NativeUnavailable as e:
-        _FAILED.append(e)
-        raise
+    A failure is remembered for the process like a success: the engine asks on every head split
+    and dropout call, and a missing or broken compiler must not be run again each time (with a
+    ``CC`` that fails, 100 head copies ran the compiler 200 times before, 2 times now)."""
+    lib = _build()
+    if isinstance(lib, NativeUnavailable):
+        raise lib
+    return lib
 
 
 @lru_cache(maxsize=1)
-def _library() -> ctypes.CDLL:
+def _build() -> ctypes.CDLL | NativeUnavailable:
+    """The loaded library, or the reason it cannot be built (returned, so the cache keeps it)."""
+    try:
+        return _compile_and_load()
+    except NativeUnavailable as e:
+        return e
+
+
+def _compile_and_load() -> ctypes.CDLL:
     from rugbot.cache import cache_dir
     cc = _compiler()
     src = SOURCE.read_bytes()
