@@ -46,6 +46,7 @@ from torch import nn
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from rugbot import metrics, toy  # noqa: E402
+from rugbot.models.lstm import LSTMNet  # noqa: E402
 from rugbot.models.transformer import TransformerNet, sinusoidal  # noqa: E402
 from rugbot.train import TrainConfig, class_weights, cpu_has_bf16, fit, predict_logits, resolve_precision  # noqa: E402
 from rugbot.windows import from_frame_table  # noqa: E402
@@ -87,7 +88,13 @@ def train_reference(xw: np.ndarray, y: np.ndarray, epochs: int, batch: int, seed
 
 
 def _net_cfg(opt, batch, epochs, threads):
-    """The network and engine configuration of one option (precision, centre, dropout masks, attention)."""
+    """The network and engine configuration of one option: (precision, centre, dropout masks,
+    attention) for the Transformer, ("lstm", precision, lstm kernel) for the LSTM
+    (benchmarks/lstm_throughput.py)."""
+    if opt[0] == "lstm":
+        _, prec, kernel = opt
+        return LSTMNet(13, kernel=kernel), TrainConfig(batch_size=batch, epochs=epochs, precision=prec,
+                                                       lstm_kernel=kernel, threads=threads)
     prec, center, masks, att = opt
     net = TransformerNet(13, 11, center_token_only=center, attention=att)
     return net, TrainConfig(batch_size=batch, epochs=epochs, precision=prec, dropout_masks=masks, attention=att,
@@ -128,6 +135,18 @@ def per_core(xtr, ytr, xte, yte, opt, args):
     return args.seeds * args.epochs * len(ytr) / wall, [f for _, _, f in out]
 
 
+def timed_fit(r: dict, opt, seed: int, args, xtr, ytr, xte, yte) -> None:
+    """Train one option at one seed with --threads; append its windows/s (wall), windows per
+    process-CPU-second and test macro-F1 to ``r``."""
+    torch.manual_seed(seed)
+    net, cfg = _net_cfg(opt, args.batch, args.epochs, args.threads)
+    c0 = time.process_time()
+    h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
+    r["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))
+    r["wps"].append(h.windows_per_s)
+    r["f1"].append(metrics.macro_f1(yte, predict_logits(net, xte).argmax(1)))
+
+
 def data(args):
     if args.profile:
         from rugbot import data as rdata, params
@@ -142,16 +161,21 @@ def data(args):
     return w.subset(tr), y[tr], w.subset(te), y[te]
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def arguments(description: str, train_windows: int) -> argparse.ArgumentParser:
+    """The options of this benchmark and of benchmarks/lstm_throughput.py (the same data and runs)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--threads", type=int, default=2, help="torch threads (the target is stated for 2 cores)")
     ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--batch", type=int, default=512)
     ap.add_argument("--sim-episodes", type=int, default=36, help="toy data: sim episodes of 300 frames")
-    ap.add_argument("--train-windows", type=int, default=10_000)
+    ap.add_argument("--train-windows", type=int, default=train_windows)
     ap.add_argument("--profile", default=None, help="use the project's frame table of this profile instead of toy data")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None):
+    args = arguments(__doc__.splitlines()[0], 10_000).parse_args(argv)
     torch.set_num_threads(args.threads)
     t_start = time.perf_counter()
     xtr, ytr, xte, yte = data(args)
@@ -180,13 +204,7 @@ def main(argv=None):
         res["reference"]["wps"].append(train_reference(xw, ytr, args.epochs, args.batch, seed))
         res["reference"]["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))
         for name, opt in options.items():
-            torch.manual_seed(seed)
-            net, cfg = _net_cfg(opt, args.batch, args.epochs, args.threads)
-            c0 = time.process_time()
-            h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
-            res[name]["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))
-            res[name]["wps"].append(h.windows_per_s)
-            res[name]["f1"].append(metrics.macro_f1(yte, predict_logits(net, xte).argmax(1)))
+            timed_fit(res[name], opt, seed, args, xtr, ytr, xte, yte)
     for r in res.values():
         r["wps"], r["cpu"] = float(np.median(r["wps"])), float(np.median(r["cpu"]))
     if args.threads > 1:          # "one run per core": the seeds run side by side, one thread each

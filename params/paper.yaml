@@ -79,13 +79,14 @@ train:                      # §2.4
   lr: 0.001
   epochs: 12
   seeds: [0, 1, 2]
-  # measured speed options (not the paper's; the paper's path is fp32 / false / torch / sdpa):
+  # measured speed options (not the paper's; the paper's path is fp32 / false / torch / sdpa / torch):
   # F1 parity over the three seeds and speed-up in benchmarks/precision_parity.py, per option
   # on small data in benchmarks/train_throughput.py; why each exists: rugbot/train.py
   precision: auto           # bf16 compute from fp32 master weights where the CPU has native bf16 (avx512_bf16/AMX), else fp32 (bf16 is emulated there, half the speed)
   center_token_only: true   # last layer: the centre token only (the same function)
   dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)
   attention: matmul         # attention as two batched matmuls, softmax over keys key-major (same function)
+  lstm_kernel: fused        # the LSTM's input and weight-gradient products as one matmul over all frames, its cells in C (same function; benchmarks/lstm_throughput.py)
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from
   # the same training (notebook 07, figures/seeds_weights); validation picks ema at this scale. Set

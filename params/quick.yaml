@@ -23,6 +23,7 @@ train:                      # §2.4
   center_token_only: false
   dropout_masks: torch
   attention: sdpa
+  lstm_kernel: torch
   max_train_windows: 4000
   bootstrap: 100
 

@@ -247,6 +247,10 @@ class TrainParams(_Section):
     attention: Literal["sdpa", "matmul"] = Field(
         "sdpa", description="Transformer attention: F.scaled_dot_product_attention, or two batched matmuls with the "
                             "softmax over keys in a key-major layout (faster for T = 11 on CPU; the same function)")
+    lstm_kernel: Literal["torch", "fused"] = Field(
+        "torch", description="LSTM: torch's nn.LSTM (oneDNN on the CPU), or fused: each layer's input and weight-"
+                             "gradient products as one matmul over all frames and the cells in C (the same function; "
+                             "needs a C compiler)")
     device: Literal["auto", "cpu", "cuda"] = Field(
         "auto", description="auto = CUDA when torch sees a GPU, else the CPU; on CUDA the CPU-only options are left out")
     weights: Literal["last", "best_val", "swa", "ema"] = Field(

@@ -310,7 +310,8 @@ def _training_line(params: Params) -> str:
     """Which training path made the numbers: the paper's, or the named speed options."""
     t = params.train
     opts = {"precision": (t.precision, "fp32"), "center_token_only": (t.center_token_only, False),
-            "dropout_masks": (t.dropout_masks, "torch"), "attention": (t.attention, "sdpa")}
+            "dropout_masks": (t.dropout_masks, "torch"), "attention": (t.attention, "sdpa"),
+            "lstm_kernel": (t.lstm_kernel, "torch")}
     kept = (f" Weights kept: `train.weights: {t.weights}`" + (
         " (the paper's: the last epoch's)." if t.weights == "last" else
         " -- a named stabilising option, not the paper's (the last epoch's); why, and every option's seed spread: "
@@ -324,8 +325,9 @@ def _training_line(params: Params) -> str:
         return f"Training: {shown} (the paper's fp32 path), device `{t.device}`." + kept
     return (f"Training: {shown}, device `{t.device}` -- measured speed options, not the paper's; their speed and F1 parity "
             "with fp32 are measured by `benchmarks/train_throughput.py` (small data) and `benchmarks/precision_parity.py` "
-            "(this profile, every seed); `precision: fp32`, `center_token_only: false`, `dropout_masks: torch`, "
-            "`attention: sdpa` is the paper's path.") + kept
+            "(this profile, every seed), the LSTM's by `benchmarks/lstm_throughput.py`; `precision: fp32`, "
+            "`center_token_only: false`, `dropout_masks: torch`, `attention: sdpa`, `lstm_kernel: torch` is the "
+            "paper's path.") + kept
 
 
 def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source: str) -> Path:

@@ -38,6 +38,11 @@ at a profile's scale):
   softmax over a last dimension of 11 is ~20x slower than over a contiguous leading one.
 * ``center_token_only`` (Transformer): the last encoder layer computes queries, attention and
   feed-forward for the centre token only -- the same function of the weights, fewer FLOPs.
+* ``lstm_kernel="fused"`` (LSTM, in :mod:`rugbot.models.lstm`): each layer's input and
+  weight-gradient products as one matmul over all frames and the cells in C; the same function
+  (no dropout, so the same numbers to float rounding). Profile that motivated it: PyTorch's
+  oneDNN LSTM ran at about half this CPU's matmul rate (fp32, no AMX). Without a C compiler it
+  resolves to ``torch`` with a warning.
 * one run per core: :func:`rugbot.runs.run_many` with ``workers`` > 1.
 
 Named stabilising options (``weights``; issue: the real-domain F1 swings by +-0.1 from epoch to
@@ -123,6 +128,7 @@ class TrainConfig:
     precision: str = _P.precision
     dropout_masks: str = _P.dropout_masks
     attention: str = _P.attention
+    lstm_kernel: str = _P.lstm_kernel
     device: str = "cpu"              # resolved: TrainConfig.from_params resolves params' "auto"
     weights: str = _P.weights
     swa_epochs: int = _P.swa_epochs
@@ -137,7 +143,8 @@ class TrainConfig:
     @classmethod
     def from_params(cls, tp) -> "TrainConfig":
         return cls(batch_size=tp.batch_size, lr=tp.lr, epochs=tp.epochs, precision=tp.precision,
-                   dropout_masks=tp.dropout_masks, attention=tp.attention, device=resolve_device(tp.device),
+                   dropout_masks=tp.dropout_masks, attention=tp.attention, lstm_kernel=tp.lstm_kernel,
+                   device=resolve_device(tp.device),
                    weights=tp.weights, swa_epochs=tp.swa_epochs, ema_epochs=tp.ema_epochs,
                    threads=tp.threads, eval_batch_size=tp.eval_batch_size)
 
@@ -165,19 +172,25 @@ def resolve_precision(precision: str, device: str) -> str:
     return "bf16_master" if cpu_has_bf16() else "fp32"
 
 
-def engine_options(precision: str, dropout_masks: str, attention: str, device: str) -> dict:
+def engine_options(precision: str, dropout_masks: str, attention: str, device: str,
+                   lstm_kernel: str = "torch") -> dict:
     """The options a run actually uses on ``device``: ``precision: auto`` resolved
     (:func:`resolve_precision`); on CUDA the CPU-only tricks are left out (bf16_master -> CUDA bf16
-    autocast, torch dropout, SDPA attention)."""
+    autocast, torch dropout, SDPA attention, torch's LSTM); without the C kernels, fused dropout
+    masks become packed ones and the fused LSTM torch's (with a warning)."""
     precision = resolve_precision(precision, device)
     if device == "cuda":
         return {"precision": "fp32" if precision == "fp32" else "bf16", "dropout_masks": "torch",
-                "attention": "sdpa", "device": "cuda"}
+                "attention": "sdpa", "lstm_kernel": "torch", "device": "cuda"}
     if dropout_masks == "fused" and not native.available():
         _warn_once(f"train.dropout_masks=fused: {native.why_unavailable()}; using packed (the same distribution, "
                    "a different draw)")
         dropout_masks = "packed"
-    return {"precision": precision, "dropout_masks": dropout_masks, "attention": attention, "device": device}
+    if lstm_kernel == "fused" and not native.available():
+        _warn_once(f"train.lstm_kernel=fused: {native.why_unavailable()}; using torch's LSTM (the same function)")
+        lstm_kernel = "torch"
+    return {"precision": precision, "dropout_masks": dropout_masks, "attention": attention,
+            "lstm_kernel": lstm_kernel, "device": device}
 
 
 _WARNED: set[str] = set()
@@ -563,7 +576,7 @@ def fit(module: nn.Module, windows: Windows, y: np.ndarray, cfg: TrainConfig, se
     end the module holds the weights ``cfg.weights`` names (see :class:`Candidates`), and the
     history holds every option's scores."""
     set_threads(cfg.threads)
-    opts = engine_options(cfg.precision, cfg.dropout_masks, cfg.attention, cfg.device)
+    opts = engine_options(cfg.precision, cfg.dropout_masks, cfg.attention, cfg.device, cfg.lstm_kernel)
     dev = torch.device(opts["device"])
     if opts["precision"] != "fp32" and dev.type == "cpu" and not cpu_has_bf16():
         warnings.warn(f"train.precision={opts['precision']} on a CPU without avx512_bf16/AMX: bf16 is emulated "

@@ -233,7 +233,7 @@ def test_a_kernel_that_does_not_compile_is_named(monkeypatch, tmp_path):
     bad = tmp_path / "dropout.c"
     bad.write_text("void rb_dropout_f32( {\n")
     native.reset()
-    monkeypatch.setattr(native, "SOURCE", bad)
+    monkeypatch.setattr(native, "SOURCES", (bad,))
     monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "cache"))
     try:
         with pytest.raises(native.NativeUnavailable, match="dropout.c: .* failed: .*error"):
@@ -301,7 +301,8 @@ def test_matmul_attention_is_the_sdpa_function(center):
 
 
 @pytest.mark.parametrize("net", [lambda: TransformerNet(13, 11, center_token_only=True, attention="matmul"),
-                                 lambda: LSTMNet(13), lambda: Conv1DNet(13)], ids=["transformer", "lstm", "conv1d"])
+                                 lambda: LSTMNet(13), pytest.param(lambda: LSTMNet(13, kernel="fused"), marks=needs_cc),
+                                 lambda: Conv1DNet(13)], ids=["transformer", "lstm", "lstm-fused", "conv1d"])
 def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
     torch.manual_seed(0)
     m = net().eval()
@@ -357,11 +358,12 @@ def test_device_selection():
 
 
 def test_on_cuda_the_cpu_tricks_are_left_out():
-    assert engine_options("bf16_master", "packed", "matmul", "cuda") == {
-        "precision": "bf16", "dropout_masks": "torch", "attention": "sdpa", "device": "cuda"}
+    assert engine_options("bf16_master", "packed", "matmul", "cuda", "fused") == {
+        "precision": "bf16", "dropout_masks": "torch", "attention": "sdpa", "lstm_kernel": "torch", "device": "cuda"}
     assert engine_options("fp32", "packed", "matmul", "cuda")["precision"] == "fp32"
     assert engine_options("bf16_master", "packed", "matmul", "cpu") == {
-        "precision": "bf16_master", "dropout_masks": "packed", "attention": "matmul", "device": "cpu"}
+        "precision": "bf16_master", "dropout_masks": "packed", "attention": "matmul", "lstm_kernel": "torch",
+        "device": "cpu"}
     assert engine_options("bf16_master", "fused", "matmul", "cuda")["dropout_masks"] == "torch"
 
 
@@ -401,5 +403,88 @@ def test_runs_are_keyed_by_the_device_and_the_options_a_model_uses():
     fast = p.model_copy(update={"train": p.train.model_copy(update={"dropout_masks": "packed"})})
     assert runs.make_spec(p, df, "transformer").key != runs.make_spec(fast, df, "transformer").key
     assert runs.make_spec(p, df, "lstm").key == runs.make_spec(fast, df, "lstm").key
+    lstm = p.model_copy(update={"train": p.train.model_copy(update={"lstm_kernel": "fused"})})
+    if native.available():                      # (without the C kernels, fused is torch's and keyed so)
+        assert runs.make_spec(p, df, "lstm").key != runs.make_spec(lstm, df, "lstm").key
+    assert runs.make_spec(p, df, "transformer").key == runs.make_spec(lstm, df, "transformer").key
     cuda = p.model_copy(update={"train": p.train.model_copy(update={"device": "cpu"})})
     assert models.train_params("transformer", cuda)["device"] == "cpu"
+
+
+# ------------------------------------------------------------------------------------------
+# The fused LSTM (lstm_kernel: fused)
+# ------------------------------------------------------------------------------------------
+def _lstm_pair(seed=0, **kw):
+    torch.manual_seed(seed)
+    a, b = LSTMNet(13, **kw), LSTMNet(13, kernel="fused", **kw)
+    b.load_state_dict(a.state_dict())               # the same parameters: nn.LSTM's, so state dicts are shared
+    return a, b
+
+
+@needs_cc
+@pytest.mark.parametrize("T,B,scale", [(11, 64, 1.0), (1, 5, 1.0), (4, 3, 40.0)], ids=["paper", "one-frame", "saturated"])
+def test_the_fused_lstm_computes_torchs_function_and_gradients(T, B, scale):
+    """Forward and every parameter's gradient as nn.LSTM's (oneDNN) to fp32 rounding, also with
+    pre-activations far into the sigmoids' and tanh's saturation."""
+    a, b = _lstm_pair(hidden=24)
+    x = torch.randn(B, T, 13)
+    with torch.no_grad():                            # large weights: pre-activations of +-100s
+        for net in (a, b):
+            net.norm.weight.mul_(scale)
+    ya, yb = a(x), b(x)
+    assert torch.allclose(ya, yb, atol=1e-5, rtol=1e-5), (ya - yb).abs().max()
+    g = torch.randn_like(ya)
+    (ya * g).sum().backward()
+    (yb * g).sum().backward()
+    for (n, pa), pb in zip(a.named_parameters(), b.parameters()):
+        assert torch.allclose(pa.grad, pb.grad, atol=1e-5, rtol=1e-4), (n, (pa.grad - pb.grad).abs().max())
+
+
+@needs_cc
+def test_the_fused_lstm_cells_match_torchs_activations_over_their_range():
+    """The C cell's exp-based sigmoid and tanh against torch's, from -100 to 100 (one layer, one
+    frame: h = sigmoid(o) tanh(sigmoid(i) tanh(g)) with the forget gate unused), and NaN stays NaN."""
+    from rugbot.models.lstm import _FusedLSTMLayer
+    H = 1000
+    z = torch.linspace(-100, 100, 4 * H)[torch.randperm(4 * H, generator=torch.Generator().manual_seed(0))]
+    x, b_ih, zero = torch.zeros(1, 1, 1), z, torch.zeros(4 * H)        # zero input: the gates are the bias
+    w_ih, w_hh = torch.zeros(4 * H, 1), torch.zeros(4 * H, H)
+    h = _FusedLSTMLayer.apply(x, w_ih, w_hh, b_ih, zero)[0, 0]
+    i, f, gg, o = z.view(4, H)
+    want = torch.sigmoid(o) * torch.tanh(torch.sigmoid(i) * torch.tanh(gg))
+    assert (h - want).abs().max().item() < 5e-7
+    b_ih = b_ih.clone()
+    b_ih[3] = float("nan")
+    assert torch.isnan(_FusedLSTMLayer.apply(x, w_ih, w_hh, b_ih, zero)[0, 0, 3])
+
+
+@needs_cc
+def test_the_fused_lstm_trains_like_torchs_and_their_weights_are_interchangeable(problem):
+    """Same seed, same data: the two kernels end within fp32 rounding of each other (no dropout,
+    so no draw differs), and the fused net's weights predict the same in torch's kernel."""
+    xtr, ytr, xte, yte = problem
+    cfg = dict(batch_size=128, lr=3e-3, epochs=2, threads=1)
+    out = {}
+    for kernel in ("torch", "fused"):
+        torch.manual_seed(0)
+        net = LSTMNet(13, hidden=32, kernel=kernel)
+        fit(net, xtr, ytr, TrainConfig(lstm_kernel=kernel, **cfg), seed=0, progress=False)
+        out[kernel] = net
+    xb = torch.from_numpy(xte.batch(np.arange(len(xte))))
+    with torch.no_grad():
+        lt, lf = out["torch"].eval()(xb), out["fused"].eval()(xb)
+        assert (lt - lf).abs().max().item() < 1e-3 * lt.abs().max().item()
+        swapped = LSTMNet(13, hidden=32)
+        swapped.load_state_dict(out["fused"].state_dict())
+        assert torch.allclose(swapped.eval()(xb), lf, atol=1e-5)
+
+
+def test_without_the_c_kernels_the_fused_lstm_is_torchs_with_a_warning(monkeypatch):
+    from rugbot import train
+    monkeypatch.setattr(native, "available", lambda: False)
+    monkeypatch.setattr(native, "why_unavailable", lambda: "no C compiler (test)")
+    monkeypatch.setattr(train, "_WARNED", set())
+    with pytest.warns(UserWarning, match="lstm_kernel=fused: no C compiler"):
+        assert engine_options("fp32", "torch", "sdpa", "cpu", "fused")["lstm_kernel"] == "torch"
+    with pytest.raises(ValueError, match="lstm kernel: 'cudnn' is not one of torch, fused"):
+        LSTMNet(13, kernel="cudnn")

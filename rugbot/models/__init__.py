@@ -55,13 +55,15 @@ def train_params(name: str, params) -> dict:
     t = params.train
     # the options this run really uses on the device it will run on (so a CUDA result never
     # stands in for a CPU one, and an option with no effect on this model does not split the store)
-    opts = engine_options(t.precision, t.dropout_masks, t.attention, resolve_device(t.device))
+    opts = engine_options(t.precision, t.dropout_masks, t.attention, resolve_device(t.device), t.lstm_kernel)
     out = {"batch_size": t.batch_size, "lr": t.lr, "epochs": t.epochs, "precision": opts["precision"],
            "device": opts["device"],
            # every neural run records what each weights option would give (rugbot/train.py: Candidates)
            "weights": t.weights, "swa_epochs": t.swa_epochs, "ema_epochs": t.ema_epochs}
     if name == "transformer":
         out |= {"dropout_masks": opts["dropout_masks"], "attention": opts["attention"]}
+    if name == "lstm":
+        out |= {"lstm_kernel": opts["lstm_kernel"]}
     return out
 
 

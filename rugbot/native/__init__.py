@@ -1,16 +1,18 @@
 """Small C kernels the training engine can use, compiled on first use with the system's C compiler.
 
-:func:`library` compiles ``dropout.c`` with ``cc -O3 -march=native`` into the cache
-(``RUGBOT_CACHE/native``), keyed by a hash of the source, the compiler's version and the CPU's
-flags, so a changed source or another machine gets its own build. The shared object is written
-under a temporary name and renamed into place (a killed build leaves nothing), and loaded with
-:mod:`ctypes`: no torch headers, no build tools beyond a C compiler, about a second to build.
+:func:`library` compiles :data:`SOURCES` (``dropout.c``, ``lstm.c``, with the header ``bf16.h``)
+with ``cc -O3 -march=native`` into one shared object in the cache (``RUGBOT_CACHE/native``),
+keyed by a hash of the sources, the compiler's version and the CPU's flags, so a changed source
+or another machine gets its own build. The shared object is written under a temporary name and
+renamed into place (a killed build leaves nothing), and loaded with :mod:`ctypes`: no torch
+headers, no build tools beyond a C compiler, about a second to build.
 
 Why: ``dropout_masks="fused"`` (rugbot.train) draws, applies and (in backward) recomputes each
 dropout mask in one pass. Profile that motivated it (the paper profile's Transformer step, one
 thread, batch 512, Intel AMX host, profiled self time 68 ms): the packed-bit masks' ``random_``
 (4.8 ms), their integer passes (2.9 ms) and the ``mul`` / ``mul_`` / ``addcmul`` calls that apply
 and scale them (7.3 ms, a few other multiplies among them) were 22 % of the step.
+``lstm_kernel="fused"`` (rugbot.models.lstm) runs the LSTM's cells, one time step a call.
 """
 from __future__ import annotations
 
@@ -24,7 +26,9 @@ import tempfile
 from functools import lru_cache
 from pathlib import Path
 
-SOURCE = Path(__file__).with_name("dropout.c")
+HERE = Path(__file__).parent
+SOURCES = (HERE / "dropout.c", HERE / "lstm.c")
+HEADERS = (HERE / "bf16.h",)
 
 
 class NativeUnavailable(RuntimeError):
@@ -49,7 +53,7 @@ def _cpu_flags() -> str:
 
 
 def reset() -> None:
-    """Forget the loaded library or the remembered failure (tests change CC / SOURCE / the cache)."""
+    """Forget the loaded library or the remembered failure (tests change CC / SOURCES / the cache)."""
     _build.cache_clear()
 
 
@@ -77,23 +81,23 @@ def _build() -> ctypes.CDLL | NativeUnavailable:
 def _compile_and_load() -> ctypes.CDLL:
     from rugbot.cache import cache_dir
     cc = _compiler()
-    src = SOURCE.read_bytes()
+    src = b"".join(f.name.encode() + b"\0" + f.read_bytes() for f in (*SOURCES, *HEADERS) if f.exists())
     try:
         version = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30).stdout
     except (OSError, subprocess.SubprocessError) as e:
         raise NativeUnavailable(f"C compiler {cc}: {e}") from None
     key = hashlib.sha256(src + version.encode() + _cpu_flags().encode()).hexdigest()[:16]
-    out = cache_dir("native") / f"dropout-{key}.so"
+    out = cache_dir("native") / f"kernels-{key}.so"
     if not out.exists():
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".dropout-", suffix=".so")
+        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".kernels-", suffix=".so")
         os.close(fd)
         try:
-            r = subprocess.run([cc, "-O3", "-march=native", "-shared", "-fPIC", "-o", tmp, str(SOURCE)],
+            r = subprocess.run([cc, "-O3", "-march=native", "-shared", "-fPIC", "-o", tmp, *map(str, SOURCES)],
                                capture_output=True, text=True, timeout=120)
             if r.returncode != 0:
                 lines = r.stderr.strip().splitlines()
                 msg = next((ln for ln in lines if "error" in ln), lines[-1] if lines else "(no message)")
-                raise NativeUnavailable(f"{SOURCE.name}: {cc} failed: {msg}")
+                raise NativeUnavailable(f"{'/'.join(f.name for f in SOURCES)}: {cc} failed: {msg}")
             os.replace(tmp, out)
         finally:
             if os.path.exists(tmp):
@@ -108,7 +112,9 @@ def _compile_and_load() -> ctypes.CDLL:
         getattr(lib, f"rb_dropout_add_{suf}").argtypes = [P, P, P, I64, U64, U32, F32]
         getattr(lib, f"rb_relu_dropout_{suf}").argtypes = [P, P, I64, U64, U32, F32]
         getattr(lib, f"rb_relu_dropout_bwd_{suf}").argtypes = [P, P, P, I64, F32]
-        for name in ("dropout", "dropout_add", "relu_dropout", "relu_dropout_bwd"):
+        getattr(lib, f"rb_lstm_fwd_{suf}").argtypes = [P, P, P, P, P, P, P, I64, I64]
+        getattr(lib, f"rb_lstm_bwd_{suf}").argtypes = [P, P, P, P, P, P, P, P, I64, I64]
+        for name in ("dropout", "dropout_add", "relu_dropout", "relu_dropout_bwd", "lstm_fwd", "lstm_bwd"):
             getattr(lib, f"rb_{name}_{suf}").restype = None
     lib.rb_keep_mask.argtypes, lib.rb_keep_mask.restype = [P, I64, U64, U32], None
     for name in ("rb_gather_blocks", "rb_scatter_blocks"):

@@ -10,6 +10,8 @@
 #include <stdint.h>
 #include <string.h>
 
+#include "bf16.h"
+
 #if __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
 #error "the 16-bit lanes are read little-endian"
 #endif
@@ -22,13 +24,6 @@ static inline uint64_t mix64(uint64_t z) {
     return z ^ (z >> 31);
 }
 
-static inline float bf2f(uint16_t h) { uint32_t u = (uint32_t)h << 16; float f; memcpy(&f, &u, 4); return f; }
-static inline uint16_t f2bf(float f) {                               /* branch-free, so loops vectorise */
-    uint32_t u; memcpy(&u, &f, 4);
-    uint32_t r = (u + 0x7FFFu + ((u >> 16) & 1u)) >> 16;
-    return (u & 0x7FFFFFFFu) > 0x7F800000u ? (uint16_t)0x7FC0 : (uint16_t)r;   /* NaN, as torch's */
-}
-static inline float f32id(float f) { return f; }
 
 /* Blocks of BLK elements: first the block's BLK / 4 draws (a loop that vectorises), then one
  * pass that reads the draws as little-endian 16-bit lanes -- lane i % 4 of draw i / 4. */
