@@ -449,13 +449,13 @@ def test_the_fused_lstm_cells_match_torchs_activations_over_their_range():
     z = torch.linspace(-100, 100, 4 * H)[torch.randperm(4 * H, generator=torch.Generator().manual_seed(0))]
     x, b_ih, zero = torch.zeros(1, 1, 1), z, torch.zeros(4 * H)        # zero input: the gates are the bias
     w_ih, w_hh = torch.zeros(4 * H, 1), torch.zeros(4 * H, H)
-    h = _FusedLSTMLayer.apply(x, w_ih, w_hh, b_ih, zero)[0, 0]
+    h = _FusedLSTMLayer.apply(x, w_ih, w_hh, b_ih, zero, True)[0, 0]
     i, f, gg, o = z.view(4, H)
     want = torch.sigmoid(o) * torch.tanh(torch.sigmoid(i) * torch.tanh(gg))
     assert (h - want).abs().max().item() < 5e-7
     b_ih = b_ih.clone()
     b_ih[3] = float("nan")
-    assert torch.isnan(_FusedLSTMLayer.apply(x, w_ih, w_hh, b_ih, zero)[0, 0, 3])
+    assert torch.isnan(_FusedLSTMLayer.apply(x, w_ih, w_hh, b_ih, zero, False)[0, 0, 3])
 
 
 @needs_cc
@@ -488,3 +488,23 @@ def test_without_the_c_kernels_the_fused_lstm_is_torchs_with_a_warning(monkeypat
         assert engine_options("fp32", "torch", "sdpa", "cpu", "fused")["lstm_kernel"] == "torch"
     with pytest.raises(ValueError, match="lstm kernel: 'cudnn' is not one of torch, fused"):
         LSTMNet(13, kernel="cudnn")
+
+
+@needs_cc
+def test_the_fused_lstm_evaluates_without_keeping_its_states_and_gives_the_same_logits(monkeypatch):
+    """Under no_grad / inference_mode the layer keeps two cell states instead of one a frame
+    (the engine evaluates 8,192 windows at a time); the logits are the training forward's."""
+    from rugbot.models import lstm
+    kept = []
+    real = lstm._FusedLSTMLayer.apply
+    monkeypatch.setattr(lstm._FusedLSTMLayer, "apply", lambda *args: kept.append(args[-1]) or real(*args))
+    a, b = _lstm_pair(hidden=24)
+    x = torch.randn(7, 11, 13)
+    want = b(x).detach()
+    assert torch.allclose(a(x), want, atol=1e-5)
+    with torch.no_grad():
+        assert torch.equal(b(x), want)
+    with torch.inference_mode():
+        assert torch.equal(b(x), want)
+        assert torch.equal(_forward_fn(b, "bf16_master", "cpu")(x), _forward_fn(b, "bf16_master", "cpu")(x))
+    assert kept == [True, True] + [False] * 8      # two layers: trained once, then evaluated four times

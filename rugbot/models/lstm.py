@@ -24,32 +24,37 @@ KERNELS = ("torch", "fused")
 
 
 class _FusedLSTMLayer(torch.autograd.Function):
-    """One LSTM layer over a time-major sequence x (T, B, in) -> h (T, B, H), zero initial state.
+    """One LSTM layer over a time-major sequence x (T, B, in) -> h (T, B, H), zero initial state;
+    ``keep`` false (evaluation): no backward, so the cell's state is kept for two frames, not all.
 
     Gate order and equations are PyTorch's ([i f g o]; c = f c' + i g; h = o tanh c). The
     activated gates, c and tanh(c) are kept in fp32 for the backward whatever the dtype
     (fp32 or bf16, the dtype of x and the weights); h and the gradients are in that dtype."""
 
     @staticmethod
-    def forward(ctx, x, w_ih, w_hh, b_ih, b_hh):
+    def forward(ctx, x, w_ih, w_hh, b_ih, b_hh, keep):
         T, B, _ = x.shape
         H = w_hh.shape[1]
         suf = "bf16" if x.dtype == torch.bfloat16 else "f32"
         cell = getattr(native.library(), f"rb_lstm_fwd_{suf}")
         z = torch.mm(x.reshape(T * B, -1), w_ih.t()).view(T, B, 4 * H)   # every frame's input part
         bias = (b_ih.float() + b_hh.float()).contiguous()       # added in the cell (no copy into every row)
-        a = z if suf == "f32" else torch.empty(T, B, 4 * H)     # activated gates (in place in fp32)
-        c = torch.empty(T + 1, B, H)                             # c[t + 1] is step t's cell; c[0] the zero state
+        n = T if keep else 1
+        a = z if suf == "f32" else torch.empty(n, B, 4 * H)     # activated gates (in place in fp32)
+        c = torch.empty(T + 1 if keep else 2, B, H)              # c[t + 1] is step t's cell; c[0] the zero state
         c[0].zero_()
-        tc = torch.empty(T, B, H)
+        tc = torch.empty(n, B, H)
         h = torch.empty(T, B, H, dtype=x.dtype)
         w_hh_t = w_hh.t()
         for t in range(T):
             if t:
                 z[t].addmm_(h[t - 1], w_hh_t)
-            cell(z[t].data_ptr(), bias.data_ptr(), a[t].data_ptr(), c[t].data_ptr(), c[t + 1].data_ptr(), tc[t].data_ptr(),
-                 h[t].data_ptr(), B, H)
-        ctx.save_for_backward(x, w_ih, w_hh, a, c, tc, h)
+            at = a[t] if a is z or keep else a[0]
+            cp, cn = (c[t], c[t + 1]) if keep else (c[t % 2], c[(t + 1) % 2])
+            cell(z[t].data_ptr(), bias.data_ptr(), at.data_ptr(), cp.data_ptr(), cn.data_ptr(),
+                 tc[t if keep else 0].data_ptr(), h[t].data_ptr(), B, H)
+        if keep:
+            ctx.save_for_backward(x, w_ih, w_hh, a, c, tc, h)
         return h
 
     @staticmethod
@@ -73,7 +78,7 @@ class _FusedLSTMLayer(torch.autograd.Function):
         dw_ih = flat.t().mm(x.reshape(T * B, -1))
         dw_hh = (dz[1:].reshape(-1, 4 * H).t().mm(h[:-1].reshape(-1, H)) if T > 1 else torch.zeros_like(w_hh))
         db = db.to(h.dtype)
-        return dx, dw_ih, dw_hh, db, db
+        return dx, dw_ih, dw_hh, db, db, None
 
 
 class LSTMNet(nn.Module):
@@ -93,10 +98,11 @@ class LSTMNet(nn.Module):
         dt = torch.get_autocast_dtype("cpu") if torch.is_autocast_enabled("cpu") else x.dtype
         if self.kernel == "fused" and x.device.type == "cpu" and dt in (torch.float32, torch.bfloat16):
             h = x.transpose(0, 1).to(dt).contiguous()      # (W, B, F): time-major, each frame contiguous
+            keep = torch.is_grad_enabled()                 # else (evaluation) no state is kept per frame
             with torch.autocast("cpu", enabled=False):
                 for k in range(self.lstm.num_layers):
                     h = _FusedLSTMLayer.apply(h, *(getattr(self.lstm, f"{n}_l{k}").to(dt)
-                                                    for n in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")))
+                                                    for n in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")), keep)
             return self.head(h.mean(dim=0))                # mean over frames -> (B, C)
         h, _ = self.lstm(x)                                # (B, W, hidden), last layer's states
         return self.head(h.mean(dim=1))                    # mean over frames -> (B, C)
