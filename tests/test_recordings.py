@@ -159,6 +159,41 @@ def test_demonstrator_timeline_follows_the_fsm_and_moves_like_a_person():
     assert 0.0001 < np.abs(d[:, :2]).max() < 0.001 and abs(d[:, 0].mean()) < 0.0001
 
 
+def test_the_stages_speed_ups_give_numpys_bytes():
+    """The stage's hand-written z x d and its OpenCV channel swap are bitwise what the plain numpy
+    they replace gives (the rendered pixels, and so every number downstream, stay the same)."""
+    from rugbot.recordings.surrogate.stage import Stage, _quat_z_to
+
+    def numpy_quat(d):
+        z = np.array([0.0, 0.0, 1.0])
+        d = d / (np.linalg.norm(d) + 1e-12)
+        c = float(z @ d)
+        if c < -0.999999:
+            return np.array([0.0, 1.0, 0.0, 0.0])
+        q = np.array([1 + c, *np.cross(z, d)])
+        return q / np.linalg.norm(q)
+
+    rng = np.random.default_rng(0)
+    for k in range(20000):
+        v = rng.normal(size=3) * 10.0 ** rng.integers(-6, 2)
+        if k % 7 == 0:
+            v[rng.integers(3)] = 0.0
+        if k % 11 == 0:
+            v[:2] = 0.0          # along +z or -z: the degenerate branch
+        assert _quat_z_to(v).tobytes() == numpy_quat(v).tobytes(), v
+    st = Stage(P.recordings, P.warp, P.tracking.aruco_dictionary, P.tracking.marker_ids)
+    try:
+        st.pose([0.1, 0.11, 0.02], -0.8, 0.5, 0.1, 1.0, 0.2, [0.05, 0.1, 0.03], [0.1, 0.11, 0.0], {1})
+        bgr = st.render()
+        st.mj.mj_forward(st.model, st.data)
+        st.renderer.update_scene(st.data, camera="overhead")
+        rgb = st.renderer.render()
+    finally:
+        st.close()
+    assert bgr.flags["C_CONTIGUOUS"] and bgr.std() > 0
+    assert np.array_equal(bgr, np.ascontiguousarray(rgb[:, :, ::-1]))
+
+
 def test_annotator_jitter_moves_boundaries_by_a_few_frames_and_keeps_rows_tiling_the_clip():
     lab = np.repeat([0, 1, 2, 3, 4, 6], [20, 30, 25, 15, 12, 18])
     rows = surrogate.annotate(lab, np.random.default_rng(1), jitter=3)

@@ -12,14 +12,17 @@ from rugbot.warp import Warp
 
 
 def _quat_z_to(d: np.ndarray) -> np.ndarray:
-    """Quaternion rotating +z onto unit vector d."""
-    z = np.array([0.0, 0.0, 1.0])
+    """Quaternion rotating +z onto unit vector d: (1 + z.d, z x d), normalised.
+
+    z.d and z x d are written out term by term as numpy's dot and cross compute them for
+    z = (0, 0, 1), so the result is bitwise theirs (tests check it); ``np.cross`` made this
+    134 us a call, now 18 us, and a paper-profile clip calls it 15 times for each of its 915
+    renders."""
     d = d / (np.linalg.norm(d) + 1e-12)
-    c = float(z @ d)
-    if c < -0.999999:
+    d0, d1, d2 = d.tolist()
+    if d2 < -0.999999:
         return np.array([0.0, 1.0, 0.0, 0.0])
-    v = np.cross(z, d)
-    q = np.array([1 + c, *v])
+    q = np.array([1 + d2, 0.0 * d2 - 1.0 * d1, 1.0 * d0 - 0.0 * d2, 0.0 * d1 - 0.0 * d0])
     return q / np.linalg.norm(q)
 
 
@@ -101,10 +104,13 @@ class Stage:
         return self.cam.project(tip)
 
     def render(self) -> np.ndarray:
-        """The current frame, BGR uint8 (OpenCV order)."""
+        """The current frame, BGR uint8 (OpenCV order). The channel swap is OpenCV's: numpy's
+        ``ascontiguousarray(rgb[:, :, ::-1])`` took 4.5 ms a 640x480 frame, cvtColor 0.09 ms (the
+        same bytes), and a paper-profile clip renders 915 frames (motion blur's three a frame)."""
+        import cv2
         self.mj.mj_forward(self.model, self.data)
         self.renderer.update_scene(self.data, camera="overhead")
-        return np.ascontiguousarray(self.renderer.render()[:, :, ::-1])
+        return cv2.cvtColor(self.renderer.render(), cv2.COLOR_RGB2BGR)
 
     def close(self):
         self.renderer.close()
