@@ -162,7 +162,7 @@ def test_demonstrator_timeline_follows_the_fsm_and_moves_like_a_person():
 def test_the_stages_speed_ups_give_numpys_bytes():
     """The stage's hand-written z x d and its OpenCV channel swap are bitwise what the plain numpy
     they replace gives (the rendered pixels, and so every number downstream, stay the same)."""
-    from rugbot.recordings.surrogate.stage import Stage, _quat_z_to
+    from rugbot.recordings.surrogate.stage import Stage, _quat_z_to, _z_cross
 
     def numpy_quat(d):
         z = np.array([0.0, 0.0, 1.0])
@@ -181,6 +181,7 @@ def test_the_stages_speed_ups_give_numpys_bytes():
         if k % 11 == 0:
             v[:2] = 0.0          # along +z or -z: the degenerate branch
         assert _quat_z_to(v).tobytes() == numpy_quat(v).tobytes(), v
+        assert np.array(_z_cross(v)).tobytes() == np.cross([0.0, 0.0, 1.0], v).tobytes(), v
     st = Stage(P.recordings, P.warp, P.tracking.aruco_dictionary, P.tracking.marker_ids)
     try:
         st.pose([0.1, 0.11, 0.02], -0.8, 0.5, 0.1, 1.0, 0.2, [0.05, 0.1, 0.03], [0.1, 0.11, 0.0], {1})

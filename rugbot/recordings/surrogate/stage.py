@@ -19,11 +19,17 @@ def _quat_z_to(d: np.ndarray) -> np.ndarray:
     134 us a call, now 18 us, and a paper-profile clip calls it 15 times for each of its 915
     renders."""
     d = d / (np.linalg.norm(d) + 1e-12)
-    d0, d1, d2 = d.tolist()
-    if d2 < -0.999999:
+    if d[2] < -0.999999:
         return np.array([0.0, 1.0, 0.0, 0.0])
-    q = np.array([1 + d2, 0.0 * d2 - 1.0 * d1, 1.0 * d0 - 0.0 * d2, 0.0 * d1 - 0.0 * d0])
+    q = np.array([1 + float(d[2]), *_z_cross(d)])
     return q / np.linalg.norm(q)
+
+
+def _z_cross(v: np.ndarray) -> list[float]:
+    """(0, 0, 1) x v, term by term as ``np.cross`` computes it (bitwise the same, without its
+    array machinery)."""
+    v0, v1, v2 = v.tolist()
+    return [0.0 * v2 - 1.0 * v1, 1.0 * v0 - 0.0 * v2, 0.0 * v1 - 0.0 * v0]
 
 
 def _hook_rotation(az: float, el: float, roll: float) -> np.ndarray:
@@ -71,7 +77,7 @@ class Stage:
         self.mj.mju_mat2Quat(q, R.ravel())
         d.mocap_pos[self.bid["hook"]], d.mocap_quat[self.bid["hook"]] = tip, q
         ax, up = R[:, 0], np.array([0.0, 0.0, 1.0])
-        side = np.cross(up, ax)
+        side = np.array(_z_cross(ax))                # up x ax
         side /= np.linalg.norm(side) + 1e-12
         # right hand: palm over the handle, three fingers pinching the shaft behind the fins;
         # the index finger slides forward over the fins while ``finger_over_fins`` is up
