@@ -422,11 +422,13 @@ def _lstm_pair(seed=0, **kw):
 
 
 @needs_cc
-@pytest.mark.parametrize("T,B,scale", [(11, 64, 1.0), (1, 5, 1.0), (4, 3, 40.0)], ids=["paper", "one-frame", "saturated"])
-def test_the_fused_lstm_computes_torchs_function_and_gradients(T, B, scale):
+@pytest.mark.parametrize("T,B,H,scale", [(11, 64, 24, 1.0), (1, 5, 24, 1.0), (4, 3, 24, 40.0), (11, 3, 13, 1.0)],
+                         ids=["paper", "one-frame", "saturated", "odd-width"])
+def test_the_fused_lstm_computes_torchs_function_and_gradients(T, B, H, scale):
     """Forward and every parameter's gradient as nn.LSTM's (oneDNN) to fp32 rounding, also with
-    pre-activations far into the sigmoids' and tanh's saturation."""
-    a, b = _lstm_pair(hidden=24)
+    pre-activations far into the sigmoids' and tanh's saturation, and a width the C loops do not
+    divide into whole vectors."""
+    a, b = _lstm_pair(hidden=H)
     x = torch.randn(B, T, 13)
     with torch.no_grad():                            # large weights: pre-activations of +-100s
         for net in (a, b):
@@ -508,3 +510,10 @@ def test_the_fused_lstm_evaluates_without_keeping_its_states_and_gives_the_same_
         assert torch.equal(b(x), want)
         assert torch.equal(_forward_fn(b, "bf16_master", "cpu")(x), _forward_fn(b, "bf16_master", "cpu")(x))
     assert kept == [True, True] + [False] * 8      # two layers: trained once, then evaluated four times
+
+
+def test_the_paper_profile_trains_its_lstm_with_the_fused_kernel_and_quick_with_torchs():
+    for profile, want in (("paper", "fused" if native.available() else "torch"), ("quick", "torch")):
+        p = load(profile, overrides={"train.device": "cpu"})
+        clf = models.build("lstm", models.hyper_params("lstm", p), models.train_params("lstm", p))
+        assert clf.build(13).kernel == want, profile
