@@ -34,9 +34,7 @@ from rugbot.train import resolve_device, resolve_precision  # noqa: E402
 
 def faithful(p: params_mod.Params) -> params_mod.Params:
     """The same profile on the paper's exact training path."""
-    return p.model_copy(update={"train": p.train.model_copy(update={
-        "precision": "fp32", "center_token_only": False, "dropout_masks": "torch", "attention": "sdpa",
-        "lstm_kernel": "torch"})})
+    return p.model_copy(update={"train": p.train.model_copy(update=params_mod.faithful_train())})
 
 
 def tag(q: params_mod.Params) -> str:

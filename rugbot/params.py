@@ -267,6 +267,16 @@ class TrainParams(_Section):
     eval_batch_size: int = Field(8192, ge=1, le=1_000_000, description="windows per forward pass at evaluation (no effect on results)")
 
 
+# the named speed options of train: each one's default in TrainParams is the paper's path (the
+# faithful path is the code's default), so that path is read from there, never typed again
+SPEED_OPTIONS = ("precision", "center_token_only", "dropout_masks", "attention", "lstm_kernel")
+
+
+def faithful_train() -> dict:
+    """The paper's exact training path: every speed option at its default."""
+    return {k: TrainParams.model_fields[k].default for k in SPEED_OPTIONS}
+
+
 class LogRegParams(_Section):
     """scikit-learn LogisticRegression behind a StandardScaler, class_weight='balanced' (paper §2.4)."""
 

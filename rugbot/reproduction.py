@@ -31,7 +31,7 @@ from rugbot.cache import write_text
 from rugbot.experiments import confusion_summary
 from rugbot.features import ABLATION_LABELS
 from rugbot.models import label as model_label
-from rugbot.params import Params
+from rugbot.params import Params, faithful_train
 from rugbot.report import to_markdown
 
 YES, NO, NOT_RUN, COMPARED = "yes", "no", "not run", "not judged"
@@ -306,17 +306,20 @@ def below_paper_scale(params: Params) -> list[str]:
     return out
 
 
+def _settings(values: dict, prefix: str = "") -> str:
+    """``key: value`` pairs as the params file writes them (booleans lower-case), in backticks."""
+    return ", ".join(f"`{prefix}{k}: {str(v).lower() if isinstance(v, bool) else v}`" for k, v in values.items())
+
+
 def _training_line(params: Params) -> str:
     """Which training path made the numbers: the paper's, or the named speed options."""
     t = params.train
-    opts = {"precision": (t.precision, "fp32"), "center_token_only": (t.center_token_only, False),
-            "dropout_masks": (t.dropout_masks, "torch"), "attention": (t.attention, "sdpa"),
-            "lstm_kernel": (t.lstm_kernel, "torch")}
+    opts = {k: (getattr(t, k), v) for k, v in faithful_train().items()}
     kept = (f" Weights kept: `train.weights: {t.weights}`" + (
         " (the paper's: the last epoch's)." if t.weights == "last" else
         " -- a named stabilising option, not the paper's (the last epoch's); why, and every option's seed spread: "
         "notebook 07."))
-    shown = ", ".join(f"`train.{k}: {str(v).lower() if isinstance(v, bool) else v}`" for k, (v, _) in opts.items())
+    shown = _settings({k: v for k, (v, _) in opts.items()}, "train.")
     if t.precision == "auto":            # say what it resolved to on the machine that ran it
         from rugbot.train import resolve_device, resolve_precision
         shown = shown.replace("`train.precision: auto`",
@@ -325,9 +328,8 @@ def _training_line(params: Params) -> str:
         return f"Training: {shown} (the paper's fp32 path), device `{t.device}`." + kept
     return (f"Training: {shown}, device `{t.device}` -- measured speed options, not the paper's; their speed and F1 parity "
             "with fp32 are measured by `benchmarks/train_throughput.py` (small data) and `benchmarks/precision_parity.py` "
-            "(this profile, every seed), the LSTM's by `benchmarks/lstm_throughput.py`; `precision: fp32`, "
-            "`center_token_only: false`, `dropout_masks: torch`, `attention: sdpa`, `lstm_kernel: torch` is the "
-            "paper's path.") + kept
+            f"(this profile, every seed), the LSTM's by `benchmarks/lstm_throughput.py`; {_settings(faithful_train())} "
+            "is the paper's path.") + kept
 
 
 def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source: str) -> Path:

@@ -8,9 +8,10 @@ the recurrence, the cells in C (rugbot/native/lstm.c, one call a frame), and in 
 weight gradients as one matmul over all frames. Profile that motivated it (the paper profile's
 LSTM step in fp32, one thread, batch 512, Intel Xeon without AMX): 535 ms a step, 94 % of it in
 PyTorch's oneDNN kernels (``mkldnn_rnn_layer`` forward 192 ms, its backward 310 ms), about
-28 GFLOP/s where this host's matmuls of the same shapes run at 47-63 GFLOP/s. The cell also adds
-the bias, which ``addmm`` had copied into every row (14 ms a layer), and sums the bias gradient.
-Fused, the step is 343-377 ms (torch's 464-498 in the same script), about 250 ms of it matmuls;
+28 GFLOP/s (15 GFLOP a step, counted from the shapes) where this host's matmuls of the same
+shapes run at 47-63 GFLOP/s. The cell also adds the bias, which ``addmm`` had copied into every
+row (14 ms a layer), and sums the bias gradient. Fused, the step is 343-377 ms (torch's 464-498
+in the same script); matmuls were 254 ms of its 365 ms profile (before the bias moved into the cell);
 ``benchmarks/lstm_throughput.py``: 1.26-1.55x torch's with one run per core, 1.36-1.38x per
 CPU-second, F1 the same to three decimals (same host; not measured with AMX).
 """

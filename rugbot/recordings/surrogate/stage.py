@@ -16,8 +16,8 @@ def _quat_z_to(d: np.ndarray) -> np.ndarray:
 
     z.d and z x d are written out term by term as numpy's dot and cross compute them for
     z = (0, 0, 1), so the result is bitwise theirs (tests check it); ``np.cross`` made this
-    134 us a call, now 18 us, and a paper-profile clip calls it 15 times for each of its 915
-    renders."""
+    134 us a call, now about 10 us, and a paper-profile clip calls it 15 times for each of its
+    915 renders."""
     d = d / (np.linalg.norm(d) + 1e-12)
     if d[2] < -0.999999:
         return np.array([0.0, 1.0, 0.0, 0.0])
@@ -112,7 +112,7 @@ class Stage:
     def render(self) -> np.ndarray:
         """The current frame, BGR uint8 (OpenCV order). The channel swap is OpenCV's: numpy's
         ``ascontiguousarray(rgb[:, :, ::-1])`` took 4.5 ms a 640x480 frame, cvtColor 0.09 ms (the
-        same bytes), and a paper-profile clip renders 915 frames (motion blur's three a frame)."""
+        same bytes), and a paper-profile clip makes 915 renders (three a frame, for motion blur)."""
         import cv2
         self.mj.mj_forward(self.model, self.data)
         self.renderer.update_scene(self.data, camera="overhead")
