@@ -9,6 +9,7 @@ import hashlib
 import json
 import os
 import platform
+import resource
 import subprocess
 import time
 from datetime import datetime, timezone
@@ -253,7 +254,7 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     }
     files = code_files()
     manifest["code_hash"], manifest["code_files"] = code_hash(files), files
-    t_all = time.perf_counter()
+    t_all, cpu_all = time.perf_counter(), cpu_seconds(resource.RUSAGE_SELF) + cpu_seconds()
     # every data stage a section's kernel runs appends a line here (rugbot.cache.data_stage)
     stage_log, progress_log = out / ".stages.jsonl", out / ".progress.log"
     stage_log.unlink(missing_ok=True)
@@ -281,9 +282,37 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     stages()
     stage_log.unlink(missing_ok=True)
     manifest["total_seconds"] = round(time.perf_counter() - t_all, 1)
+    # this process and every section kernel with its workers: cores x total_seconds minus this is idle
+    manifest["cpu_seconds"] = round(cpu_seconds(resource.RUSAGE_SELF) + cpu_seconds() - cpu_all, 1)
     manifest["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
     write_json(out / "MANIFEST.json", manifest)
     return manifest
+
+
+def cpu_seconds(who: int = resource.RUSAGE_CHILDREN) -> float:
+    """User + system CPU seconds of this process (``RUSAGE_SELF``) or of its finished, reaped
+    descendants (``RUSAGE_CHILDREN``: a section's kernel once papermill has shut it down, with
+    the worker processes that kernel joined)."""
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
+
+
+def utilisation(manifest: dict) -> dict:
+    """Where a run's core-seconds went: ``{"cores", "core_seconds", "cpu_seconds", "idle_core_seconds",
+    "busy"}`` for the whole run and per section, from the manifest's ``seconds`` and ``cpu_seconds``.
+    ``busy`` is the mean number of cores at work. A section whose record has no ``cpu_seconds``
+    (a manifest from before they were recorded) is left out."""
+    cores = int(manifest.get("machine", {}).get("cpus") or 1)
+
+    def one(wall: float, cpu: float) -> dict:
+        return {"seconds": wall, "cpu_seconds": round(cpu, 1), "idle_core_seconds": round(max(cores * wall - cpu, 0.0), 1),
+                "busy": round(cpu / wall, 2) if wall > 0 else 0.0}
+
+    out = {name: one(r["seconds"], r["cpu_seconds"]) for name, r in manifest.get("notebooks", {}).items()
+           if "cpu_seconds" in r}
+    if "cpu_seconds" in manifest and "total_seconds" in manifest:
+        out["total"] = one(manifest["total_seconds"], manifest["cpu_seconds"])
+    return {"cores": cores, "sections": out}
 
 
 def _say(line: str, progress: bool) -> None:
@@ -317,12 +346,13 @@ def _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out,
     for i, nb in enumerate(nbs, 1):
         dst = exe / nb.name
         _say(f"section {i}/{len(nbs)} {nb.stem} started", progress)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_seconds()
         try:
             pm.execute_notebook(str(nb), str(dst), parameters={"profile": profile, "overrides": overrides}, kernel_name=kernel,
                                 cwd=str(notebooks_dir), progress_bar=False, log_output=False)
         except Exception as e:  # papermill raises PapermillExecutionError with the cell and the error
-            manifest["notebooks"][nb.stem] = {"seconds": round(time.perf_counter() - t0, 1), "status": "failed"}
+            manifest["notebooks"][nb.stem] = {"seconds": round(time.perf_counter() - t0, 1),
+                                              "cpu_seconds": round(cpu_seconds() - c0, 1), "status": "failed"}
             manifest["failed"] = _failure(nb, e)
             stages()
             write_json(out / "MANIFEST.json", manifest)
@@ -332,8 +362,10 @@ def _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out,
             raise SectionFailed(manifest["failed"] + f" (executed copy: {os.path.relpath(dst, REPO_ROOT)})") from None
         portable_metadata(dst)
         secs = time.perf_counter() - t0
-        manifest["notebooks"][nb.stem] = {"seconds": round(secs, 1), "status": "ok",
+        cpu = cpu_seconds() - c0                            # the section's kernel and its workers, all cores
+        manifest["notebooks"][nb.stem] = {"seconds": round(secs, 1), "cpu_seconds": round(cpu, 1), "status": "ok",
                                           "executed": os.path.relpath(dst, REPO_ROOT)}
         stages()
         write_json(out / "MANIFEST.json", manifest)          # a partial record survives a killed run
-        _say(f"section {i}/{len(nbs)} {nb.stem} done in {secs:.0f} s ({time.perf_counter() - t_all:.0f} s so far)", progress)
+        _say(f"section {i}/{len(nbs)} {nb.stem} done in {secs:.0f} s, {cpu / secs if secs else 0:.2f} cores busy "
+             f"({time.perf_counter() - t_all:.0f} s so far)", progress)

@@ -75,6 +75,13 @@ def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
     assert set(m["data_seconds"]) == set(m["data"]) and all(v >= 0 for v in m["data_seconds"].values())
     assert m["machine"]["cpus"] >= 1 and "cpu_flags" in m["machine"]
     assert all(v["status"] == "ok" and v["seconds"] > 0 for v in m["notebooks"].values())
+    # where the core-seconds went: every section's kernel and workers are counted, none above the cores
+    cores = m["machine"]["cpus"]
+    assert all(0 < v["cpu_seconds"] <= cores * v["seconds"] * 1.05 + 1 for v in m["notebooks"].values())
+    assert sum(v["cpu_seconds"] for v in m["notebooks"].values()) <= m["cpu_seconds"] <= cores * m["total_seconds"] * 1.05
+    u = runner.utilisation(m)["sections"]
+    assert set(u) == set(SECTIONS) | {"total"} and 0 < u["total"]["busy"] <= cores * 1.05
+    assert u["04_model_comparison"]["busy"] > 1.2          # the grid's pool keeps both cores at work
     for name in SECTIONS + ("00_paper",):
         nb = json.loads((quick_paper / "executed" / f"{name}.ipynb").read_text())
         errors = [o for c in nb["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
@@ -336,3 +343,37 @@ def test_git_commit_is_dirty_only_when_the_code_differs(tmp_path):
         p.write_bytes(old + b"\n")
         assert runner.git_commit(clone) == sha + "-dirty", f
         p.write_bytes(old)
+
+
+def test_utilisation_counts_idle_core_seconds_and_skips_records_without_cpu(tmp_path):
+    m = {"machine": {"cpus": 2}, "total_seconds": 100.0, "cpu_seconds": 150.0,
+         "notebooks": {"02_tracking": {"seconds": 40.0, "cpu_seconds": 78.0, "status": "ok"},
+                       "05_ablation": {"seconds": 10.0, "cpu_seconds": 9.5, "status": "ok"},
+                       "01_taxonomy": {"seconds": 2.0, "status": "ok"}}}      # an older record: no cpu_seconds
+    u = runner.utilisation(m)
+    assert u["cores"] == 2 and set(u["sections"]) == {"02_tracking", "05_ablation", "total"}
+    assert u["sections"]["05_ablation"] == {"seconds": 10.0, "cpu_seconds": 9.5, "idle_core_seconds": 10.5, "busy": 0.95}
+    assert u["sections"]["total"]["idle_core_seconds"] == 50.0 and u["sections"]["total"]["busy"] == 1.5
+    # a manifest written before CPU seconds were recorded (the committed run's) has none to show
+    assert runner.utilisation({"machine": {"cpus": 2}, "total_seconds": 5.0, "notebooks": {"01": {"seconds": 5.0}}}) == \
+        {"cores": 2, "sections": {}}
+
+
+def test_a_section_kernels_workers_are_counted_in_its_cpu_seconds(tmp_out, tmp_path):
+    """papermill reaps the section's kernel, and the kernel the pool it joined, before the next
+    section starts, so RUSAGE_CHILDREN's delta around one execution is that section's CPU time."""
+    import nbformat as nbf
+    d = tmp_path / "nbs"
+    d.mkdir()
+    nb = nbf.v4.new_notebook()
+    p = nbf.v4.new_code_cell('profile = "quick"')
+    p.metadata["tags"] = ["parameters"]
+    burn = ("import time\nfrom concurrent.futures import ProcessPoolExecutor\n"
+            "def burn(s):\n    t = time.process_time()\n    while time.process_time() - t < s:\n        pass\n    return s\n"
+            "with ProcessPoolExecutor(2) as ex:\n    print(sum(ex.map(burn, [1.5, 1.5])))")
+    nb.cells = [p, nbf.v4.new_code_cell(burn)]
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbf.write(nb, d / "01_burn.ipynb")
+    m = runner.run_paper("quick", progress=False, notebooks_dir=d)
+    rec = m["notebooks"]["01_burn"]
+    assert rec["cpu_seconds"] >= 3.0 and m["cpu_seconds"] >= rec["cpu_seconds"]
