@@ -15,6 +15,7 @@ Parity holds when the two seed means differ by no more than the larger of the tw
     .venv/bin/python benchmarks/precision_parity.py                    # paper profile
     .venv/bin/python benchmarks/precision_parity.py --profile quick --workers 1
     .venv/bin/python benchmarks/precision_parity.py --baseline packed     # one option against the runs it replaces
+    .venv/bin/python benchmarks/precision_parity.py --baseline attention=sdpa   # any one speed option
 
 The last line is ``RESULT precision_parity <speed-up> x fast_mean=... faithful_mean=... parity=yes|no``.
 """
@@ -44,20 +45,35 @@ def tag(q: params_mod.Params) -> str:
                     + ([t.dropout_masks] if t.dropout_masks != "torch" else []) + (["matmul"] if t.attention == "matmul" else []))
 
 
+def baseline(profile: str, p: params_mod.Params, name: str) -> params_mod.Params:
+    """What the profile is compared with: ``faithful`` (the paper's path), ``packed`` (the profile
+    with dropout_masks: packed), or ``KEY=VALUE`` (the profile with one speed option of ``train``
+    at another value, validated like a params file)."""
+    if name == "faithful":
+        return faithful(p)
+    key, value = ("dropout_masks", "packed") if name == "packed" else name.partition("=")[::2]
+    if key not in params_mod.SPEED_OPTIONS or not value:
+        sys.exit(f"--baseline {name}: not faithful, packed or KEY=VALUE with KEY one of {', '.join(params_mod.SPEED_OPTIONS)}")
+    try:
+        return params_mod.load(profile, overrides={f"train.{key}": value})
+    except params_mod.ParamsError as e:
+        sys.exit(f"--baseline {name}: {e}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="paper")
     ap.add_argument("--workers", type=int, default=None, help="default: experiments.workers of the profile")
-    ap.add_argument("--baseline", choices=["faithful", "packed"], default="faithful",
+    ap.add_argument("--baseline", default="faithful",
                     help="faithful: the paper's fp32 path; packed: the profile with dropout_masks: packed (the "
-                         "previous paper-profile path), to check one new option against the runs it replaces")
+                         "previous paper-profile path); KEY=VALUE: the profile with one speed option at another "
+                         "value (e.g. attention=sdpa), to check one new option against the runs it replaces")
     args = ap.parse_args()
 
     p = params_mod.load(args.profile)
     workers = args.workers or p.experiments.workers
+    base = baseline(args.profile, p, args.baseline)          # bad input is refused before any data is made
     ft = data.frame_table(p, progress=False)
-    base = faithful(p) if args.baseline == "faithful" else p.model_copy(
-        update={"train": p.train.model_copy(update={"dropout_masks": "packed"})})
     configs = {"profile": p, "faithful": base}
     tags = {name: tag(q) for name, q in configs.items()}
     if tags["profile"] == tags["faithful"]:

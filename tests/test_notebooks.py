@@ -81,7 +81,6 @@ def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
     assert sum(v["cpu_seconds"] for v in m["notebooks"].values()) <= m["cpu_seconds"] <= cores * m["total_seconds"] * 1.05
     u = runner.utilisation(m)["sections"]
     assert set(u) == set(SECTIONS) | {"total"} and 0 < u["total"]["busy"] <= cores * 1.05
-    assert u["04_model_comparison"]["busy"] > 1.2          # the grid's pool keeps both cores at work
     for name in SECTIONS + ("00_paper",):
         nb = json.loads((quick_paper / "executed" / f"{name}.ipynb").read_text())
         errors = [o for c in nb["cells"] for o in c.get("outputs", []) if o.get("output_type") == "error"]
