@@ -52,11 +52,16 @@ def regime_rows(df: pd.DataFrame, regime: str) -> dict[str, np.ndarray]:
     """Boolean row masks of the training, validation and test rows of a regime."""
     if regime not in REGIMES:
         raise ValueError(f"unknown regime {regime!r} (allowed: {', '.join(REGIMES)})")
-    dom, split = df["domain"].to_numpy(), df["split"].to_numpy()
-    sim_train = (dom == "sim") & (split == "train")
-    real_train = (dom == "real") & (split == "train")
+
+    def eq(col: str, value: str) -> np.ndarray:   # compared in the column's own dtype (arrow strings: no
+        return df[col].eq(value).to_numpy(dtype=bool, na_value=False)   # object array; 300k rows ~20x faster)
+
+    dom = {d: eq("domain", d) for d in ("sim", "real")}
+    split = {s: eq("split", s) for s in ("train", "val", "test")}
+    sim_train = dom["sim"] & split["train"]
+    real_train = dom["real"] & split["train"]
     train = {"mixed": sim_train | real_train, "real_only": real_train, "synthetic_only": sim_train}[regime]
-    return {"train": train, "val": (dom == "real") & (split == "val"), "test": (dom == "real") & (split == "test")}
+    return {"train": train, "val": dom["real"] & split["val"], "test": dom["real"] & split["test"]}
 
 
 def check_frame_table(df: pd.DataFrame, regime: str, name: str = "frame table") -> dict[str, np.ndarray]:
@@ -84,24 +89,30 @@ def check_frame_table(df: pd.DataFrame, regime: str, name: str = "frame table") 
     return rows
 
 
-_ROW_HASHES: dict[int, tuple] = {}   # id(df) -> (weakref to df, per-row hashes): hash a table once
+# id(df) -> (weakref to df, per-row hashes, {regime: data hash}): a table is hashed once, and each
+# regime's hash once (a paper grid makes 33 specs of one table: 11.6 s of one core before the pool
+# started, when every spec hashed its regime's rows again)
+_ROW_HASHES: dict[int, tuple] = {}
 
 
-def _row_hashes(df: pd.DataFrame) -> np.ndarray:
+def _hashes(df: pd.DataFrame) -> tuple:
     hit = _ROW_HASHES.get(id(df))
     if hit is not None and hit[0]() is df and len(hit[1]) == len(df):
-        return hit[1]
+        return hit
     cols = [c for c in FRAME_COLUMNS if c in df.columns]     # a broken table is refused later, by check_frame_table
     h = pd.util.hash_pandas_object(df[cols], index=False).to_numpy()
-    _ROW_HASHES[id(df)] = (weakref.ref(df, lambda _, i=id(df): _ROW_HASHES.pop(i, None)), h)
-    return h
+    hit = _ROW_HASHES[id(df)] = (weakref.ref(df, lambda _, i=id(df): _ROW_HASHES.pop(i, None)), h, {})
+    return hit
 
 
 def data_hash(df: pd.DataFrame, regime: str) -> str:
     """Hash of the content of the rows a regime trains and is evaluated on."""
-    rows = regime_rows(df, regime)
-    sel = rows["train"] | rows["val"] | rows["test"]
-    return hashlib.sha256(np.ascontiguousarray(_row_hashes(df)[sel]).tobytes()).hexdigest()[:16]
+    _, row_hashes, by_regime = _hashes(df)
+    if regime not in by_regime:
+        rows = regime_rows(df, regime)
+        sel = rows["train"] | rows["val"] | rows["test"]
+        by_regime[regime] = hashlib.sha256(np.ascontiguousarray(row_hashes[sel]).tobytes()).hexdigest()[:16]
+    return by_regime[regime]
 
 
 # ------------------------------------------------------------------------------------------

@@ -82,6 +82,32 @@ def test_a_changed_parameter_reruns_only_what_depends_on_it(table):
     assert runs.make_spec(base, sim_changed, "transformer", "real_only").key == runs.make_spec(base, table, "transformer", "real_only").key
 
 
+def test_a_regimes_data_hash_is_its_rows_hash_computed_once_per_table(table, monkeypatch):
+    """The value the run store's keys hold (so stored runs stay valid): the first 16 hex digits of
+    the SHA-256 of the regime's rows' pandas hashes; a table and regime are hashed once (a grid
+    makes one spec per run of one table), and another table is hashed for itself."""
+    import hashlib
+    import pandas as pd
+    from rugbot.features import FRAME_COLUMNS
+    calls = []
+    real = runs.regime_rows
+    monkeypatch.setattr(runs, "regime_rows", lambda df, r: calls.append(r) or real(df, r))
+    t = table.copy()
+    rows = real(t, "real_only")
+    sel = rows["train"] | rows["val"] | rows["test"]
+    want = hashlib.sha256(pd.util.hash_pandas_object(t[list(FRAME_COLUMNS)], index=False).to_numpy()[sel].tobytes())
+    assert runs.data_hash(t, "real_only") == want.hexdigest()[:16] == runs.data_hash(t, "real_only")
+    assert calls == ["real_only"]
+    assert runs.data_hash(t.copy(), "real_only") == want.hexdigest()[:16] and calls == ["real_only"] * 2
+    assert runs.data_hash(t, "mixed") != runs.data_hash(t, "real_only")
+    # the masks: compared in the columns' own dtype, a missing value in no split
+    s = t.astype({"domain": "string[pyarrow]", "split": "string[pyarrow]"})
+    s.loc[s.index[0], "split"] = pd.NA
+    got = real(s, "mixed")
+    assert not any(m[0] for m in got.values())
+    assert all(np.array_equal(got[k][1:], real(t, "mixed")[k][1:]) for k in got)
+
+
 def test_ablation_mask_applies_to_train_and_test(table):
     spec = runs.make_spec(quick(), table, "transformer", ablation="no_arm_joints")
     (xtr, _, _), _, (xte, _, _) = runs.datasets(spec, table)
