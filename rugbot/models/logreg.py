@@ -1,17 +1,17 @@
 """Logistic regression (paper §2.4): scikit-learn, ``StandardScaler`` then
 ``LogisticRegression(class_weight='balanced')``, on the centre frame (13-d, ``window=False``)
 or on the flattened window (W*F = 143-d, ``window=True``; this form materialises the windows,
-n x 143 float32, ~170 MB at paper scale)."""
+n x 143 float32, ~170 MB at paper scale).
+
+scikit-learn is imported where it is used: every section's kernel imports this module (through
+the run store), and most only read stored results; the import was 2.3 s of each kernel's start
+on the host without AMX (``python -X importtime``)."""
 from __future__ import annotations
 
 import io
 import warnings
 
 import numpy as np
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.linear_model import LogisticRegression
-from sklearn.pipeline import make_pipeline
-from sklearn.preprocessing import StandardScaler
 
 from rugbot.params import LogRegParams
 from rugbot.windows import Windows
@@ -30,6 +30,10 @@ class LogRegClassifier:
         return windows.flat() if self.window else windows.center()   # (n, W*F) or (n, F)
 
     def fit(self, windows: Windows, y, val=None, test=None) -> "LogRegClassifier":   # val / test: no epochs to score
+        from sklearn.exceptions import ConvergenceWarning
+        from sklearn.linear_model import LogisticRegression
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
         self.pipe = make_pipeline(StandardScaler(), LogisticRegression(
             C=self.C, class_weight="balanced", max_iter=self.max_iter, random_state=self.seed))
         with warnings.catch_warnings(record=True) as caught:
@@ -60,6 +64,9 @@ class LogRegClassifier:
         return buf.getvalue()
 
     def load_state_bytes(self, blob: bytes, n_features: int) -> "LogRegClassifier":
+        from sklearn.linear_model import LogisticRegression
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
         with np.load(io.BytesIO(blob), allow_pickle=False) as z:
             sc = StandardScaler()
             lr = LogisticRegression(C=self.C, class_weight="balanced", max_iter=self.max_iter, random_state=self.seed)
