@@ -298,10 +298,11 @@ def cpu_seconds(who: int = resource.RUSAGE_CHILDREN) -> float:
 
 
 def utilisation(manifest: dict) -> dict:
-    """Where a run's core-seconds went: ``{"cores", "core_seconds", "cpu_seconds", "idle_core_seconds",
-    "busy"}`` for the whole run and per section, from the manifest's ``seconds`` and ``cpu_seconds``.
-    ``busy`` is the mean number of cores at work. A section whose record has no ``cpu_seconds``
-    (a manifest from before they were recorded) is left out."""
+    """Where a run's core-seconds went: ``{"cores": n, "sections": {name: row}}`` with a row per
+    section and one named ``total``, each ``{"seconds", "cpu_seconds", "idle_core_seconds", "busy"}``
+    from the manifest's wall and CPU seconds; idle = cores x seconds - CPU seconds (wall the machine
+    lost to its host counts as idle too), ``busy`` the mean number of cores at work. A record with
+    no ``cpu_seconds`` (a manifest from before they were recorded) is left out."""
     cores = int(manifest.get("machine", {}).get("cpus") or 1)
 
     def one(wall: float, cpu: float) -> dict:
