@@ -162,6 +162,8 @@ def test_demonstrator_timeline_follows_the_fsm_and_moves_like_a_person():
 def test_the_stages_speed_ups_give_numpys_bytes():
     """The stage's hand-written z x d and its OpenCV channel swap are bitwise what the plain numpy
     they replace gives (the rendered pixels, and so every number downstream, stay the same)."""
+    import mujoco
+
     from rugbot.recordings.surrogate.stage import Stage, _quat_z_to, _z_cross
 
     def numpy_quat(d):
@@ -185,14 +187,49 @@ def test_the_stages_speed_ups_give_numpys_bytes():
     st = Stage(P.recordings, P.warp, P.tracking.aruco_dictionary, P.tracking.marker_ids)
     try:
         st.pose([0.1, 0.11, 0.02], -0.8, 0.5, 0.1, 1.0, 0.2, [0.05, 0.1, 0.03], [0.1, 0.11, 0.0], {1})
-        bgr = st.render()
-        st.mj.mj_forward(st.model, st.data)
-        st.renderer.update_scene(st.data, camera="overhead")
-        rgb = st.renderer.render()
+        bgr = st.render_whole()
+        ref = mujoco.Renderer(st.model, P.recordings.height, P.recordings.width)
+        ref.update_scene(st.data, camera="overhead")
+        rgb = ref.render()
+        ref.close()
     finally:
         st.close()
     assert bgr.flags["C_CONTIGUOUS"] and bgr.std() > 0
     assert np.array_equal(bgr, np.ascontiguousarray(rgb[:, :, ::-1]))
+
+
+def test_the_composited_frame_is_bitwise_the_whole_render():
+    """Stage.render draws the still scene once and only the moving geoms per frame, kept where they
+    lie in front of the still depth within their projected box: the same bytes as one pass over
+    every geom, for poses that put the hook under the warp threads, at and beyond the image's edge,
+    lying on the table, with the left hand or the yarn away, and as tufts appear."""
+    from rugbot.recordings.surrogate.stage import Stage
+    from rugbot.warp import Warp
+
+    st = Stage(P.recordings, P.warp, P.tracking.aruco_dictionary, P.tracking.marker_ids)
+    warp, rng = Warp(P.warp), np.random.default_rng(3)
+    thread_z = surrogate.Scene().thread_z
+    boxes, stills = [], 0
+    try:
+        for k in range(40):
+            u, v = rng.uniform(-0.3, 1.3, 2) if k % 5 == 4 else rng.uniform(0.1, 0.9, 2)   # some beyond the frame
+            z = thread_z - 0.002 if k % 3 == 0 else rng.uniform(0.0, 0.05)                 # some under the threads
+            tip = np.array([*warp.from_norm(u, v), z])
+            lh = None if k % 4 == 1 else tip + rng.normal(size=3) * 0.04
+            yarn = None if k % 6 == 2 else tip
+            tied = set(range(k // 10))                                                    # a tuft every 10 poses
+            held = 0.0 if k % 7 == 3 else 1.0
+            st.pose(tip, rng.uniform(-np.pi, np.pi), rng.uniform(0.0, 1.2), rng.normal(), held, float(rng.uniform()), lh, yarn, tied)
+            key = st._still_key
+            whole, comp = st.render_whole(), st.render()
+            stills += st._still_key != key
+            box = st._moving_box()
+            boxes.append(0 if box is None else box[2] * box[3])
+            assert np.array_equal(whole, comp), (k, int((whole != comp).any(axis=2).sum()))
+    finally:
+        st.close()
+    assert stills == 4                                  # the still scene is drawn again only when a tuft appears
+    assert 0 < np.median(boxes) < P.recordings.width * P.recordings.height   # the moving pass reads back part of the frame
 
 
 def test_annotator_jitter_moves_boundaries_by_a_few_frames_and_keeps_rows_tiling_the_clip():

@@ -76,7 +76,11 @@ def render_still(p: Params, tip_norm=(0.5, 0.5), tip_z: float = 0.015, az_deg: f
 
 
 def render_clip(job: dict) -> dict:
-    """Render one clip to ``job['dir']``: video, boundary file, truth sidecar. Returns its paths."""
+    """Render one clip to ``job['dir']``: video, boundary file, truth sidecar. Returns its paths.
+
+    ``job['render']``: ``composite`` (the default: :meth:`Stage.render`) or ``whole``
+    (:meth:`Stage.render_whole`, one pass over every geom: the same bytes, slower; the reference
+    of ``benchmarks/surrogate_render.py``)."""
     p = Params.model_validate(job["params"])
     rp, wp, tp = p.recordings, p.warp, p.tracking
     name, out = job["name"], Path(job["dir"])
@@ -112,6 +116,10 @@ def render_clip(job: dict) -> dict:
     held = np.convolve(np.pad(held_raw, kk, mode="edge"), np.ones(2 * kk + 1) / (2 * kk + 1), mode="valid")
     lh_cover = np.random.default_rng(job["seed"] + 7).random(len(segs)) < human.left_hand_tape_cover
     stage = Stage(rp, wp, tp.aruco_dictionary, tp.marker_ids, Rig(), scene)
+    how = job.get("render", "composite")
+    if how not in ("composite", "whole"):
+        raise ValueError(f"render: {how!r} is not one of composite, whole")
+    render = stage.render if how == "composite" else stage.render_whole
     truth = np.zeros((n, 2))
     video = out / f"{name}.mp4"
     try:
@@ -135,9 +143,9 @@ def render_clip(job: dict) -> dict:
                 if k % S == S // 2:
                     truth[k // S] = uv
                 if S == 1:
-                    vw.write(stage.render())
+                    vw.write(render())
                     continue
-                acc += stage.render()
+                cv2.accumulate(render(), acc)     # acc += frame, exact in float32 (numpy's += took ~3x as long)
                 if k % S == S - 1:
                     vw.write(np.round(acc / S).astype(np.uint8))
                     acc[:] = 0

@@ -1,4 +1,16 @@
-"""The stage: the composed surrogate scene, a renderer, and setters for what moves (hook, hands, yarn, tufts)."""
+"""The stage: the composed surrogate scene, a renderer, and setters for what moves (hook, hands, yarn, tufts).
+
+Rendering composites (:meth:`Stage.render`): the still part of the scene (table, board, frame,
+warp threads, pile, tufts) is rendered once with its depth and kept until it changes (a tuft
+appears when its knot is tied); each frame renders only the moving parts (hook, hands, yarn) and
+keeps their pixels where they lie in front of the still scene's depth -- within their projected
+bounding box. Every geom is opaque and lit by the headlight alone, so a pixel's colour is that of
+its nearest fragment whichever pass drew it: the frame is bitwise :meth:`Stage.render_whole`'s
+(tests compare them, and with ``mujoco.Renderer``). Profile that motivated it (one thread, the
+paper profile's 640x480, Intel Xeon without AMX): a whole render took 15 ms, of which the 31
+still geoms about 10 (the 16 thread capsules alone ~6); a paper-profile clip renders 3 times a
+frame for its motion blur, and rendering was ~90 % of the recordings stage (tracking ~8 %).
+"""
 from __future__ import annotations
 
 import math
@@ -46,6 +58,8 @@ class Stage:
     """The composed scene, a renderer and setters for the moving parts (hook, hands, yarn, tufts)."""
 
     AWAY = np.array([0.05, -0.06, 0.05])  # where the right hand hovers when it does not hold the hook
+    STILL, MOVING = 0, 1                   # geom groups (both shown by MuJoCo's default options)
+    MARGIN_PX = 3                          # around the moving geoms' projected box (rasterisation and rounding)
 
     def __init__(self, rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_ids,
                  rig: Rig = Rig(), scene: Scene = Scene()):
@@ -59,7 +73,27 @@ class Stage:
         m = self.model
         self.bid = {m.body(i).name: m.body_mocapid[i] for i in range(m.nbody) if m.body_mocapid[i] >= 0}
         self.gid = {m.geom(i).name: i for i in range(m.ngeom) if m.geom(i).name}
-        self.renderer = mujoco.Renderer(m, rp.height, rp.width)
+        # still geoms (the world body's) in group STILL, moving ones (mocap bodies) in group MOVING
+        self.still = np.asarray(m.geom_bodyid) == 0
+        m.geom_group[:] = np.where(self.still, self.STILL, self.MOVING)
+        self.opt = {}
+        for name, groups in (("whole", (self.STILL, self.MOVING)), ("still", (self.STILL,)), ("moving", (self.MOVING,))):
+            o = mujoco.MjvOption()
+            o.geomgroup[:] = 0
+            o.geomgroup[list(groups)] = 1
+            self.opt[name] = o
+        W, H = rp.width, rp.height
+        self.gl = mujoco.GLContext(W, H)
+        self.gl.make_current()
+        self.con = mujoco.MjrContext(m, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.con)
+        self.con.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR   # depth read back: 0 far, larger nearer
+        self.scn = mujoco.MjvScene(m, maxgeom=10000)
+        self.camera = mujoco.MjvCamera()
+        self.camera.type, self.camera.fixedcamid = mujoco.mjtCamera.mjCAMERA_FIXED, m.camera("overhead").id
+        self.rect = mujoco.MjrRect(0, 0, W, H)
+        self._rgb, self._depth = np.empty((H, W, 3), np.uint8), np.empty((H, W), np.float32)
+        self._still_key, self._still = None, None      # the still scene's state and its (BGR, depth), top row first
 
     def _seg(self, nm, a, b):
         m = self.bid[nm]
@@ -110,14 +144,89 @@ class Stage:
         return self.cam.project(tip)
 
     def render(self) -> np.ndarray:
-        """The current frame, BGR uint8 (OpenCV order). The channel swap is OpenCV's: numpy's
+        """The current frame, BGR uint8 (OpenCV order), composited (see the module docstring):
+        bitwise :meth:`render_whole`."""
+        import cv2
+        mj, m = self.mj, self.model
+        mj.mj_forward(m, self.data)
+        key = b"".join(a[self.still].tobytes() for a in (m.geom_pos, m.geom_quat, m.geom_size, m.geom_rgba))
+        if key != self._still_key:
+            self._update("still")
+            rgb, depth = self._draw(self.rect)
+            self._still, self._still_key = (cv2.cvtColor(cv2.flip(rgb, 0), cv2.COLOR_RGB2BGR), cv2.flip(depth, 0)), key
+        bgr, depth = self._still
+        out = bgr.copy()
+        self._update("moving")
+        box = self._moving_box()
+        if box is None:
+            return out
+        x, y, w, h = box
+        rgb, dm = self._draw(mj.MjrRect(x, y, w, h))
+        rows, cols = slice(self.rp.height - y - h, self.rp.height - y), slice(x, x + w)
+        sub = cv2.cvtColor(cv2.flip(rgb, 0), cv2.COLOR_RGB2BGR)
+        # the later-drawn fragment wins a tie of depth (MuJoCo's reversed-z test is >=), as the moving geoms did
+        near = cv2.compare(cv2.flip(dm, 0), depth[rows, cols], cv2.CMP_GE)
+        cv2.copyTo(sub, near, out[rows, cols])     # into the view: OpenCV's masked copy (numpy's where= took 2.5x as long)
+        return out
+
+    def render_whole(self) -> np.ndarray:
+        """The current frame rendered in one pass (every geom), BGR uint8: the reference
+        :meth:`render` is checked against. The channel swap is OpenCV's: numpy's
         ``ascontiguousarray(rgb[:, :, ::-1])`` took 4.5 ms a 640x480 frame, cvtColor 0.09 ms (the
-        same bytes), and a paper-profile clip makes 915 renders (three a frame, for motion blur)."""
+        same bytes)."""
         import cv2
         self.mj.mj_forward(self.model, self.data)
-        self.renderer.update_scene(self.data, camera="overhead")
-        return cv2.cvtColor(self.renderer.render(), cv2.COLOR_RGB2BGR)
+        self._update("whole")
+        rgb, _ = self._draw(self.rect, depth=False)
+        return cv2.cvtColor(cv2.flip(rgb, 0), cv2.COLOR_RGB2BGR)
+
+    def _update(self, which: str) -> None:
+        """The scene to draw: the ``which`` geoms (whole, still, moving) seen by the overhead camera."""
+        mj = self.mj
+        mj.mjv_updateScene(self.model, self.data, self.opt[which], None, self.camera, mj.mjtCatBit.mjCAT_ALL, self.scn)
+
+    def _draw(self, rect, depth: bool = True):
+        """Render the scene over the full view; read back ``rect`` (window coordinates, bottom row
+        first): (RGB, depth or None), views of reused buffers."""
+        mj = self.mj
+        self.gl.make_current()
+        mj.mjr_render(self.rect, self.scn, self.con)
+        n = rect.width * rect.height
+        rgb = self._rgb.reshape(-1)[:3 * n].reshape(rect.height, rect.width, 3)
+        d = self._depth.reshape(-1)[:n].reshape(rect.height, rect.width) if depth else None
+        mj.mjr_readPixels(rgb, d, rect, self.con)
+        return rgb, d
+
+    def _moving_box(self):
+        """Window rectangle (x, y from the bottom-left, w, h) holding every pixel of the scene's
+        (moving) geoms, or None. Each geom lies within a cube of half-side sum(size) about its
+        centre (the stage moves boxes: the half-sizes; capsules: radius + half-length; ellipsoids:
+        the axes), and the cube's corners project (:class:`rugbot.camera.Pinhole`, the camera
+        MuJoCo renders with) around all of it; a geom reaching behind the camera takes the frame."""
+        scn = self.scn
+        if scn.ngeom == 0:
+            return None
+        g = [scn.geoms[i] for i in range(scn.ngeom)]
+        pos = np.array([gi.pos for gi in g], dtype=np.float64)
+        r = np.array([float(np.sum(gi.size)) for gi in g])
+        corners = pos[:, None, :] + r[:, None, None] * _CUBE[None]            # (n, 8, 3)
+        W, H = self.rp.width, self.rp.height
+        depth = -((corners - np.asarray(self.cam.pos)) @ np.asarray(self.cam.xmat))[..., 2]
+        if depth.min() <= 1e-3:
+            return 0, 0, W, H
+        uv = self.cam.project(corners.reshape(-1, 3))
+        x0 = max(int(math.floor(uv[:, 0].min())) - self.MARGIN_PX, 0)
+        x1 = min(int(math.ceil(uv[:, 0].max())) + self.MARGIN_PX + 1, W)
+        v0 = max(int(math.floor(uv[:, 1].min())) - self.MARGIN_PX, 0)
+        v1 = min(int(math.ceil(uv[:, 1].max())) + self.MARGIN_PX + 1, H)
+        if x1 <= x0 or v1 <= v0:
+            return None
+        return x0, H - v1, x1 - x0, v1 - v0
 
     def close(self):
-        self.renderer.close()
+        self.gl.make_current()
+        self.con.free()
+        self.gl.free()
 
+
+_CUBE = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
