@@ -94,6 +94,9 @@ class Stage:
         self.rect = mujoco.MjrRect(0, 0, W, H)
         self._rgb, self._depth = np.empty((H, W, 3), np.uint8), np.empty((H, W), np.float32)
         self._still_key, self._still = None, None      # the still scene's state and its (BGR, depth), top row first
+        mv = np.flatnonzero(~self.still)
+        A, free = zip(*(_half_extents(int(t)) for t in m.geom_type[mv]))
+        self._extents = mv, np.array(A), np.array(free)
 
     def _seg(self, nm, a, b):
         m = self.bid[nm]
@@ -156,10 +159,10 @@ class Stage:
             self._still, self._still_key = (cv2.cvtColor(cv2.flip(rgb, 0), cv2.COLOR_RGB2BGR), cv2.flip(depth, 0)), key
         bgr, depth = self._still
         out = bgr.copy()
-        self._update("moving")
         box = self._moving_box()
         if box is None:
             return out
+        self._update("moving")
         x, y, w, h = box
         rgb, dm = self._draw(mj.MjrRect(x, y, w, h))
         rows, cols = slice(self.rp.height - y - h, self.rp.height - y), slice(x, x + w)
@@ -198,23 +201,21 @@ class Stage:
         return rgb, d
 
     def _moving_box(self):
-        """Window rectangle (x, y from the bottom-left, w, h) holding every pixel of the scene's
-        (moving) geoms, or None. Each geom lies within a cube of half-side sum(size) about its
-        centre (the stage moves boxes: the half-sizes; capsules: radius + half-length; ellipsoids:
-        the axes), and the cube's corners project (:class:`rugbot.camera.Pinhole`, the camera
-        MuJoCo renders with) around all of it; a geom reaching behind the camera takes the frame."""
-        scn = self.scn
-        if scn.ngeom == 0:
-            return None
-        g = [scn.geoms[i] for i in range(scn.ngeom)]
-        pos = np.array([gi.pos for gi in g], dtype=np.float64)
-        r = np.array([float(np.sum(gi.size)) for gi in g])
-        corners = pos[:, None, :] + r[:, None, None] * _CUBE[None]            # (n, 8, 3)
+        """Window rectangle (x, y from the bottom-left, w, h) holding every pixel of the moving
+        geoms (after ``mj_forward``), or None: each lies within its oriented box (half-extents
+        :func:`_half_extents` of its size), whose corners project (:class:`rugbot.camera.Pinhole`,
+        the camera MuJoCo renders with) around all of it; a geom reaching behind the camera takes
+        the frame."""
+        mv, A, free = self._extents
+        e = np.einsum("nij,nj->ni", A, self.model.geom_size[mv])               # (n, 3) half-extents
+        mat = self.data.geom_xmat[mv].reshape(-1, 3, 3).copy()                 # local -> world
+        mat[free] = np.eye(3)
+        corners = (self.data.geom_xpos[mv][:, None, :] + np.einsum("nij,knj->nki", mat, _CUBE[:, None, :] * e[None])).reshape(-1, 3)
         W, H = self.rp.width, self.rp.height
-        depth = -((corners - np.asarray(self.cam.pos)) @ np.asarray(self.cam.xmat))[..., 2]
+        depth = -((corners - np.asarray(self.cam.pos)) @ np.asarray(self.cam.xmat))[:, 2]
         if depth.min() <= 1e-3:
             return 0, 0, W, H
-        uv = self.cam.project(corners.reshape(-1, 3))
+        uv = self.cam.project(corners)
         x0 = max(int(math.floor(uv[:, 0].min())) - self.MARGIN_PX, 0)
         x1 = min(int(math.ceil(uv[:, 0].max())) + self.MARGIN_PX + 1, W)
         v0 = max(int(math.floor(uv[:, 1].min())) - self.MARGIN_PX, 0)
@@ -227,6 +228,25 @@ class Stage:
         self.gl.make_current()
         self.con.free()
         self.gl.free()
+
+
+def _half_extents(geom_type: int) -> tuple[np.ndarray, bool]:
+    """(A, free): a geom of this type lies within the box of half-extents ``A @ size`` in its own
+    axes (box, ellipsoid: the sizes; capsule: radius, radius, half-length + radius; cylinder:
+    radius, radius, half-length; sphere: the radius), or, when ``free``, in the world-aligned
+    cube of half-side sum(size) (any other type)."""
+    import mujoco
+
+    G = mujoco.mjtGeom
+    if geom_type in (G.mjGEOM_BOX, G.mjGEOM_ELLIPSOID):
+        return np.eye(3), False
+    if geom_type == G.mjGEOM_CAPSULE:
+        return np.array([[1.0, 0, 0], [1, 0, 0], [1, 1, 0]]), False
+    if geom_type == G.mjGEOM_CYLINDER:
+        return np.array([[1.0, 0, 0], [1, 0, 0], [0, 1, 0]]), False
+    if geom_type == G.mjGEOM_SPHERE:
+        return np.array([[1.0, 0, 0], [1, 0, 0], [1, 0, 0]]), False
+    return np.ones((3, 3)), True
 
 
 _CUBE = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
