@@ -97,6 +97,7 @@ class Stage:
         mv = np.flatnonzero(~self.still)
         A, free = zip(*(_half_extents(int(t)) for t in m.geom_type[mv]))
         self._extents = mv, np.array(A), np.array(free)
+        self.composite = composites_exactly(m)         # else render() is render_whole()
 
     def _seg(self, nm, a, b):
         m = self.bid[nm]
@@ -150,6 +151,8 @@ class Stage:
         """The current frame, BGR uint8 (OpenCV order), composited (see the module docstring):
         bitwise :meth:`render_whole`."""
         import cv2
+        if not self.composite:
+            return self.render_whole()
         mj, m = self.mj, self.model
         mj.mj_forward(m, self.data)
         key = b"".join(a[self.still].tobytes() for a in (m.geom_pos, m.geom_quat, m.geom_size, m.geom_rgba))
@@ -228,6 +231,16 @@ class Stage:
         self.gl.make_current()
         self.con.free()
         self.gl.free()
+
+
+def composites_exactly(model) -> bool:
+    """Whether a frame composited from separate still and moving passes is bitwise one pass over
+    every geom: each pixel must be its nearest fragment's colour alone. So no light of the model's
+    own (only the headlight, which casts no shadow: a hand's shadow on the table would be lost), no
+    translucent geom or material (blending reads what lies behind), no reflective material (a
+    reflection shows other geoms)."""
+    return (model.nlight == 0 and bool((model.geom_rgba[:, 3] == 1).all())
+            and bool((model.mat_rgba[:, 3] == 1).all()) and bool((model.mat_reflectance == 0).all()))
 
 
 def _half_extents(geom_type: int) -> tuple[np.ndarray, bool]:
