@@ -115,10 +115,10 @@ def render_clip(job: dict) -> dict:
     kk = max(1, int(0.15 * rate))
     held = np.convolve(np.pad(held_raw, kk, mode="edge"), np.ones(2 * kk + 1) / (2 * kk + 1), mode="valid")
     lh_cover = np.random.default_rng(job["seed"] + 7).random(len(segs)) < human.left_hand_tape_cover
-    stage = Stage(rp, wp, tp.aruco_dictionary, tp.marker_ids, Rig(), scene)
     how = job.get("render", "composite")
     if how not in ("composite", "whole"):
         raise ValueError(f"render: {how!r} is not one of composite, whole")
+    stage = Stage(rp, wp, tp.aruco_dictionary, tp.marker_ids, Rig(), scene)
     render = stage.render if how == "composite" else stage.render_whole
     truth = np.zeros((n, 2))
     video = out / f"{name}.mp4"
