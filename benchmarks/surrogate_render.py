@@ -3,9 +3,10 @@
     .venv/bin/python benchmarks/surrogate_render.py [--profile paper] [--clips 2]
 
 Renders the same clips (seeds 0..clips-1, the paper profile's 640x480, three renders a frame for
-motion blur) both ways, alternating, on one core each (``LP_NUM_THREADS=0``: the rasteriser in the
-calling thread, as in the stage's worker pool where both cores are busy), and checks that the
-videos, their truth sidecars and boundary files are byte for byte the same. The reference is
+motion blur) both ways, alternating, each on one core (``LP_NUM_THREADS=0``: llvmpipe rasterises
+in the calling thread, so the process's CPU seconds are the render's work and not its helper
+threads' waiting), and checks that the videos, their truth sidecars and boundary files are byte
+for byte the same. The reference is
 ``render: whole`` (:meth:`rugbot.recordings.surrogate.Stage.render_whole`). The last line is
 ``RESULT surrogate_render <x> x whole_s=... composite_s=... identical=yes|no ...``.
 """

@@ -423,22 +423,25 @@ def test_a_broken_sim_cache_is_regenerated(tmp_path, monkeypatch, caplog):
 
 def test_a_scene_that_cannot_composite_exactly_renders_in_one_pass():
     """A light of the model's own (shadows), a translucent geom or a reflective material would make
-    the still and moving passes differ from one pass: the stage then renders whole."""
+    the still and moving passes differ from one pass: the stage then renders whole. A translucent
+    left palm over the warp, composited, blends over a cleared background instead of the threads
+    (8,422 pixels differ when the guard is switched off)."""
     from rugbot.recordings.surrogate.stage import Stage, composites_exactly
 
     st = Stage(P.recordings, P.warp, P.tracking.aruco_dictionary, P.tracking.marker_ids)
     try:
         m = st.model
-        assert st.composite and composites_exactly(m)
-        m.geom_rgba[st.gid["r_index"], 3] = 0.5         # a translucent finger
-        assert not composites_exactly(m)
-        m.geom_rgba[:, 3] = 1.0
+        assert composites_exactly(m)
         m.mat_reflectance[0] = 0.3
         assert not composites_exactly(m)
         m.mat_reflectance[:] = 0.0
         assert composites_exactly(m)
-        st.composite = False                          # as __init__ sets it for such a model
-        st.pose([0.1, 0.11, 0.02], -0.8, 0.5, 0.1)
-        assert np.array_equal(st.render(), st.render_whole())
+        st.pose([0.1, 0.11, 0.02], -0.8, 0.5, 0.1, 1.0, 0.0, [0.0, 0.0, 0.03])   # the left hand over the warp
+        opaque = st.render()
+        palm = int(np.flatnonzero(np.asarray(m.geom_bodyid) == m.body("l_palm").id)[0])
+        m.geom_rgba[palm, 3] = 0.5                        # a translucent palm, set while the stage is in use
+        assert not composites_exactly(m)
+        frame = st.render()
+        assert np.array_equal(frame, st.render_whole()) and not np.array_equal(frame, opaque)
     finally:
         st.close()

@@ -9,7 +9,8 @@ its nearest fragment whichever pass drew it: the frame is bitwise :meth:`Stage.r
 (tests compare them, and with ``mujoco.Renderer``). Profile that motivated it (one thread, the
 paper profile's 640x480, Intel Xeon without AMX): a whole render took 15 ms, of which the 31
 still geoms about 10 (the 16 thread capsules alone ~6); a paper-profile clip renders 3 times a
-frame for its motion blur, and rendering was ~90 % of the recordings stage (tracking ~8 %).
+frame for its motion blur, and rendering was ~90 % of the recordings stage
+(``benchmarks/tracking_throughput.py``: one clip rendered in 18.0 s, tracked in 1.8 s).
 """
 from __future__ import annotations
 
@@ -97,7 +98,6 @@ class Stage:
         mv = np.flatnonzero(~self.still)
         A, free = zip(*(_half_extents(int(t)) for t in m.geom_type[mv]))
         self._extents = mv, np.array(A), np.array(free)
-        self.composite = composites_exactly(m)         # else render() is render_whole()
 
     def _seg(self, nm, a, b):
         m = self.bid[nm]
@@ -149,9 +149,10 @@ class Stage:
 
     def render(self) -> np.ndarray:
         """The current frame, BGR uint8 (OpenCV order), composited (see the module docstring):
-        bitwise :meth:`render_whole`."""
+        bitwise :meth:`render_whole`, which it is whenever the scene, as it stands now, could not be
+        composited exactly (:func:`composites_exactly`)."""
         import cv2
-        if not self.composite:
+        if not composites_exactly(self.model):
             return self.render_whole()
         mj, m = self.mj, self.model
         mj.mj_forward(m, self.data)
@@ -237,8 +238,10 @@ def composites_exactly(model) -> bool:
     """Whether a frame composited from separate still and moving passes is bitwise one pass over
     every geom: each pixel must be its nearest fragment's colour alone. So no light of the model's
     own (only the headlight, which casts no shadow: a hand's shadow on the table would be lost), no
-    translucent geom or material (blending reads what lies behind), no reflective material (a
-    reflection shows other geoms)."""
+    translucent geom or material (blending reads what lies behind: a half-transparent palm over the
+    warp differs in 8,422 pixels, in the tests), no reflective material (MuJoCo mirrors other geoms
+    in a reflective plane; this scene has none, so that condition only guards a future one).
+    Checked at every render, so a change made while the stage is in use is caught too."""
     return (model.nlight == 0 and bool((model.geom_rgba[:, 3] == 1).all())
             and bool((model.mat_rgba[:, 3] == 1).all()) and bool((model.mat_reflectance == 0).all()))
 
