@@ -42,7 +42,8 @@ def tag(q: params_mod.Params) -> str:
     t = q.train
     prec = resolve_precision(t.precision, resolve_device(t.device))     # what auto is on this machine
     return "+".join([prec] + (["centre"] if t.center_token_only else [])
-                    + ([t.dropout_masks] if t.dropout_masks != "torch" else []) + (["matmul"] if t.attention == "matmul" else []))
+                    + ([t.dropout_masks] if t.dropout_masks != "torch" else [])
+                    + ([f"{t.attention}-attention" if t.attention == "fused" else t.attention] if t.attention != "sdpa" else []))
 
 
 def baseline(profile: str, p: params_mod.Params, name: str) -> params_mod.Params:

@@ -30,6 +30,9 @@ Measured on a 2-core Intel Xeon without AMX or avx512_bf16 (2026-12-16; 427-476 
 bf16 is emulated: reference 1,105-1,671 windows/s (the host is noisy); one run per core, bf16 +
 centre 1,531-1,566, the fast path in bf16_master 1,887-1,929 and in fp32 4,336-4,447, so "fast"
 is fast fp32 there (precision: auto), vs_bf16_centre=2.77-2.90 and vs_fp32_centre=1.36-1.41.
+The same host, after attention: fused (2026-12-16, 475 s): one run per core, fast fp32 6,246 windows/s,
+the same path with matmul attention 4,544 (vs_matmul_attention=1.37; 1.16 per CPU-second of one
+two-thread run), reference 1,268; every option within the seed spread (F1 0.610 fp32, 0.617 fast).
 """
 from __future__ import annotations
 
@@ -191,12 +194,17 @@ def main(argv=None):
                "master+center": ("bf16_master", True, "torch", "sdpa"),
                "master+center+packed": ("bf16_master", True, "packed", "sdpa"),
                "master+center+packed+matmul": ("bf16_master", True, "packed", "matmul"),
-               # the paper profile's path: dropout drawn, applied and recomputed in one C pass, in
-               # each precision; precision: auto picks bf16_master where the CPU has native bf16
-               # (avx512_bf16 / AMX), else fp32 (bf16 is emulated there): that one is "fast"
-               "fast bf16_master": ("bf16_master", True, "fused", "matmul"),
-               "fast fp32": ("fp32", True, "fused", "matmul")}
-    fast = f"fast {resolve_precision('auto', 'cpu')}"
+               # dropout drawn, applied and recomputed in one C pass, with the matmul attention: the
+               # paper profile's path before attention: fused, in each precision
+               "bf16_master matmul-attention": ("bf16_master", True, "fused", "matmul"),
+               "fp32 matmul-attention": ("fp32", True, "fused", "matmul"),
+               # the paper profile's path: the attention core in C too, in each precision; precision:
+               # auto picks bf16_master where the CPU has native bf16 (avx512_bf16 / AMX), else fp32
+               # (bf16 is emulated there): that one is "fast"
+               "fast bf16_master": ("bf16_master", True, "fused", "fused"),
+               "fast fp32": ("fp32", True, "fused", "fused")}
+    auto = resolve_precision('auto', 'cpu')
+    fast, before = f"fast {auto}", f"{auto} matmul-attention"
     res = {n: {"wps": [], "cpu": [], "f1": []} for n in ["reference", *options]}
     xw = xtr.batch(np.arange(len(xtr)))                   # the reference's materialised windows
     for seed in range(args.seeds):
@@ -208,7 +216,7 @@ def main(argv=None):
     for r in res.values():
         r["wps"], r["cpu"] = float(np.median(r["wps"])), float(np.median(r["cpu"]))
     if args.threads > 1:          # "one run per core": the seeds run side by side, one thread each
-        for name in ("fp32", "bf16+center", "fast bf16_master", "fast fp32"):
+        for name in ("fp32", "bf16+center", before, "fast bf16_master", "fast fp32"):
             wps, f1s = per_core(xtr, ytr, xte, yte, options[name], args)
             res[f"{name} per-core"] = {"wps": wps, "cpu": float("nan"), "f1": f1s}
     ref, ref_cpu = res["reference"]["wps"], res["reference"]["cpu"]
@@ -242,14 +250,21 @@ def main(argv=None):
     # bf16 + centre is emulated and so a weak baseline)
     if f"{fast} per-core" in res:
         vs = res[f"{fast} per-core"]["wps"] / res["bf16+center per-core"]["wps"]
+        vs_matmul = res[f"{fast} per-core"]["wps"] / res[f"{before} per-core"]["wps"]
     else:
         vs = res[fast]["wps"] / res["bf16+center"]["wps"]
+        vs_matmul = res[fast]["wps"] / res[before]["wps"]
+    # and against the same path with the matmul attention (what attention: fused replaced)
+    vs_matmul_cpu = res[fast]["cpu"] / res[before]["cpu"]
     vs_cpu = res[fast]["cpu"] / res["bf16+center"]["cpu"]
     vs_center = res[fast]["wps"] / res["center"]["wps"]
     print(f"fast path ({fast}, what precision: auto picks here) vs bf16+center: {vs:.2f}x in total (one run per "
           f"core), {vs_cpu:.2f}x per CPU-second of one run; vs fp32+center {vs_center:.2f}x (one run, 2 threads)")
+    print(f"fast path vs the same with matmul attention ({before}): {vs_matmul:.2f}x in total, "
+          f"{vs_matmul_cpu:.2f}x per CPU-second of one run")
     percore += (f"fast={fast.replace(' ', '_')} vs_bf16_centre={vs:.2f} vs_bf16_centre_cpu={vs_cpu:.2f} "
-                f"vs_fp32_centre={vs_center:.2f} ")
+                f"vs_fp32_centre={vs_center:.2f} vs_matmul_attention={vs_matmul:.2f} "
+                f"vs_matmul_attention_cpu={vs_matmul_cpu:.2f} ")
     print(f"RESULT train_throughput {res[best]['wps']:.0f} windows/s ratio={res[best]['wps'] / ref:.2f} "
           f"fp32_ratio={res['fp32']['wps'] / ref:.2f} best={best.replace(' ', '_')} reference={ref:.0f} {percore}"
           f"fp32_cpu_ratio={res['fp32']['cpu'] / ref_cpu:.2f} {parity} {f1} threads={args.threads} seconds={total:.0f}")

@@ -244,9 +244,13 @@ class TrainParams(_Section):
     dropout_masks: Literal["torch", "packed", "fused"] = Field(
         "torch", description="Transformer dropout masks: torch's Bernoulli; the same Bernoulli(1-p) from packed random "
                              "bits; or fused: drawn, applied and recomputed in one C pass (needs a C compiler)")
-    attention: Literal["sdpa", "matmul"] = Field(
-        "sdpa", description="Transformer attention: F.scaled_dot_product_attention, or two batched matmuls with the "
-                            "softmax over keys in a key-major layout (faster for T = 11 on CPU; the same function)")
+    attention: Literal["sdpa", "matmul", "fused"] = Field(
+        "sdpa", description="Transformer attention: F.scaled_dot_product_attention; two batched matmuls with the "
+                            "softmax over keys in a key-major layout (faster for T = 11 on CPU; the same function); "
+                            "or fused: the whole core (scores, softmax, dropout, values) in one C pass a direction, "
+                            "read from and written to the projections' layouts (the same function; its dropout draws "
+                            "like dropout_masks: fused; needs a C compiler, windows of at most 64 frames, "
+                            "d_model / heads at most 128)")
     lstm_kernel: Literal["torch", "fused"] = Field(
         "torch", description="LSTM: torch's nn.LSTM (oneDNN on the CPU), or fused: each layer's input and weight-"
                              "gradient products as one matmul over all frames and the cells in C (the same function; "
@@ -475,6 +479,11 @@ class Params(_Section):
         if self.sim.knots_per_episode > self.warp.n_pairs:
             raise ValueError(f"sim.knots_per_episode ({self.sim.knots_per_episode}) exceeds warp.n_pairs "
                              f"({self.warp.n_pairs}): an episode ties its knots on consecutive pairs of one row")
+        if self.train.attention == "fused":          # the sizes rugbot/native/attention.c computes
+            head = self.models.transformer.d_model // self.models.transformer.heads
+            if self.windows.width > 64 or head > 128:
+                raise ValueError(f"train.attention: fused takes windows.width <= 64 and models.transformer.d_model / "
+                                 f"heads <= 128 (got {self.windows.width} and {head}); use matmul")
         return self
 
     def hash(self) -> str:

@@ -36,6 +36,13 @@ at a profile's scale):
 * ``attention="matmul"`` (Transformer, in :mod:`rugbot.models.transformer`): attention as two
   batched matmuls with the softmax over keys in a key-major layout; at T = 11 PyTorch's CPU
   softmax over a last dimension of 11 is ~20x slower than over a contiguous leading one.
+* ``attention="fused"`` (Transformer): the same function, its whole core (scores, softmax, the
+  probabilities' dropout, the weighted values) in one C pass forward and one backward, read from
+  and written to the projections' own layouts (``rugbot/native/attention.c``); its dropout
+  decisions are drawn as ``dropout_masks="fused"``'s. Profile that motivated it (fp32, one
+  thread, Intel Xeon without AMX): with ``matmul`` the core -- head split and merge copies, bmm of
+  11 x 32 by 32 x 11 matrices at ~4 GFLOP/s, softmax, dropout -- was 40 % of the step. Without a
+  C compiler it resolves to ``matmul`` with a warning.
 * ``center_token_only`` (Transformer): the last encoder layer computes queries, attention and
   feed-forward for the centre token only -- the same function of the weights, fewer FLOPs.
 * ``lstm_kernel="fused"`` (LSTM, in :mod:`rugbot.models.lstm`): each layer's input and
@@ -177,7 +184,7 @@ def engine_options(precision: str, dropout_masks: str, attention: str, device: s
     """The options a run actually uses on ``device``: ``precision: auto`` resolved
     (:func:`resolve_precision`); on CUDA the CPU-only tricks are left out (bf16_master -> CUDA bf16
     autocast, torch dropout, SDPA attention, torch's LSTM); without the C kernels, fused dropout
-    masks become packed ones and the fused LSTM torch's (with a warning)."""
+    masks become packed ones, fused attention the matmul one and the fused LSTM torch's (with a warning)."""
     precision = resolve_precision(precision, device)
     if device == "cuda":
         return {"precision": "fp32" if precision == "fp32" else "bf16", "dropout_masks": "torch",
@@ -186,6 +193,10 @@ def engine_options(precision: str, dropout_masks: str, attention: str, device: s
         _warn_once(f"train.dropout_masks=fused: {native.why_unavailable()}; using packed (the same distribution, "
                    "a different draw)")
         dropout_masks = "packed"
+    if attention == "fused" and not native.available():
+        _warn_once(f"train.attention=fused: {native.why_unavailable()}; using matmul (the same function, "
+                   "a different dropout draw)")
+        attention = "matmul"
     if lstm_kernel == "fused" and not native.available():
         _warn_once(f"train.lstm_kernel=fused: {native.why_unavailable()}; using torch's LSTM (the same function)")
         lstm_kernel = "torch"
@@ -329,11 +340,14 @@ def _keep_threshold(p: float) -> int:
     return round((1.0 - p) * 65536)
 
 
-def _fused_args(x: torch.Tensor, p: float):
+def _fused_args(x: torch.Tensor, p: float | None):
     """(kernel suffix, seed, threshold, scale) for one fused dropout call on ``x``. The seed is
-    drawn from torch's generator, so the masks are deterministic for a ``torch.manual_seed``."""
+    drawn from torch's generator, so the masks are deterministic for a ``torch.manual_seed``.
+    With ``p`` None only the suffix (no draw)."""
     if x.device.type != "cpu" or x.dtype not in _NATIVE_SUFFIX:
-        raise ValueError(f"train.dropout_masks=fused: CPU float32/bfloat16 tensors only, got {x.dtype} on {x.device}")
+        raise ValueError(f"the fused C kernels: CPU float32/bfloat16 tensors only, got {x.dtype} on {x.device}")
+    if p is None:
+        return _NATIVE_SUFFIX[x.dtype]
     seed = int(torch.randint(-2 ** 63, 2 ** 63 - 1, (), dtype=torch.int64)) & (2 ** 64 - 1)
     return _NATIVE_SUFFIX[x.dtype], seed, _keep_threshold(p), 1.0 / (1.0 - p)
 

@@ -1,7 +1,8 @@
 """The training engine's named speed options (issue 12): each computes the faithful path's
 function on fixed weights with dropout off, its gradients are right, packed dropout masks keep
 the right fraction and repeat for a seed, fused (C) dropout applies exactly the mask its seed
-names, and the device is chosen and keyed as documented."""
+names, fused (C) attention is the same function with its seed's mask, and the device is chosen and
+keyed as documented."""
 import numpy as np
 import pytest
 import torch
@@ -204,6 +205,8 @@ def test_fused_masks_fall_back_to_packed_without_a_compiler(monkeypatch, tmp_pat
         with pytest.warns(UserWarning, match="dropout_masks=fused.*using packed"):
             opts = engine_options("bf16_master", "fused", "matmul", "cpu")
         assert opts["dropout_masks"] == "packed"
+        with pytest.warns(UserWarning, match="attention=fused.*using matmul"):
+            assert engine_options("fp32", "torch", "fused", "cpu")["attention"] == "matmul"
     finally:
         native.reset()
 
@@ -282,27 +285,108 @@ def test_split_heads_is_the_permuted_copy_and_has_its_gradient():
 # ------------------------------------------------------------------------------------------
 # The same function on fixed weights, dropout off
 # ------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("attention", ["matmul", pytest.param("fused", marks=needs_cc)])
 @pytest.mark.parametrize("center", [False, True])
-def test_matmul_attention_is_the_sdpa_function(center):
+def test_the_attention_options_are_the_sdpa_function(center, attention):
     torch.manual_seed(0)
     ref = TransformerNet(13, 11, center_token_only=center).eval()
-    ours = TransformerNet(13, 11, center_token_only=center, attention="matmul").eval()
+    ours = TransformerNet(13, 11, center_token_only=center, attention=attention).eval()
     ours.load_state_dict(ref.state_dict())
     x = torch.randn(40, 11, 13)
     with torch.no_grad():
         assert torch.allclose(ours(x), ref(x), atol=1e-5)
-    # and so are its gradients (dropout off: p = 0)
-    a, b = TransformerNet(13, 11, dropout=0.0), TransformerNet(13, 11, dropout=0.0, attention="matmul")
+    # and so are its gradients (dropout off: p = 0), under a loss that weighs every logit
+    a, b = TransformerNet(13, 11, dropout=0.0), TransformerNet(13, 11, dropout=0.0, attention=attention)
     b.load_state_dict(a.state_dict())
-    a(x).square().sum().backward()
-    b(x).square().sum().backward()
+    r = torch.randn(40, 7)
+    (a(x) * r).sum().backward()
+    (b(x) * r).sum().backward()
     for (n, pa), pb in zip(a.named_parameters(), b.parameters()):
-        assert torch.allclose(pa.grad, pb.grad, atol=1e-4, rtol=1e-4), n
+        assert torch.allclose(pa.grad, pb.grad, atol=1e-5, rtol=1e-4), n
+
+
+def _attention_reference(q, k, v, heads, keep, p):
+    """dropout(softmax(q k^T / sqrt(dh))) v per head in float64, with the keep mask (B, h, Tq, Tk)."""
+    B, Tq, d = q.shape
+    dh = d // heads
+    q, k, v = (t.double().reshape(B, -1, heads, dh).transpose(1, 2) for t in (q, k, v))
+    prob = torch.softmax(q @ k.transpose(-1, -2) / dh ** 0.5, -1)
+    prob = prob * keep / (1 - p) if p > 0 else prob
+    return (prob @ v).transpose(1, 2).reshape(B, Tq, d)
+
+
+@needs_cc
+@pytest.mark.parametrize("shape", [(6, 11, 4, 32), (3, 5, 2, 4), (2, 17, 3, 12), (2, 64, 1, 128), (4, 1, 2, 8)],
+                         ids=["paper", "small", "odd", "largest", "one-frame"])
+@pytest.mark.parametrize("packed", [True, False], ids=["packed", "centre-query"])
+@pytest.mark.parametrize("p", [0.0, 0.3])
+def test_fused_attention_applies_its_seeds_mask_and_has_its_gradient(shape, packed, p):
+    """The kernel's output and its gradients in q, k, v are the float64 reference's with the dropout
+    mask fused_keep_mask names for the call's seed (B, h, Tq, Tk), in either input layout."""
+    from rugbot.models.transformer import _FusedAttention
+    B, T, h, dh = shape
+    d = h * dh
+    g = torch.Generator().manual_seed(1)
+    if packed:
+        x = torch.randn(B, T, 3 * d, generator=g, requires_grad=True)
+        inputs, q, k, v, Tq = (x, None), *x.split(d, 2), T
+    else:
+        xq = torch.randn(B, 1, d, generator=g, requires_grad=True)
+        xkv = torch.randn(B, T, 2 * d, generator=g, requires_grad=True)
+        inputs, (q, (k, v)), Tq = (xq, xkv), (xq, xkv.split(d, 2)), 1
+    keep = torch.ones(B, h, Tq, T)
+    if p > 0:
+        torch.manual_seed(5)
+        seed = _fused_args(q, p)[1]
+        keep = fused_keep_mask(B * h * Tq * T, p, seed).view(B, h, Tq, T).double()
+    torch.manual_seed(5)
+    out = _FusedAttention.apply(*inputs, h, p)
+    ref = _attention_reference(q, k, v, h, keep, p)
+    assert torch.allclose(out.double(), ref, atol=1e-5)
+    go = torch.randn(out.shape, generator=g)
+    got = torch.autograd.grad(out, [t for t in inputs if t is not None], go)
+    want = torch.autograd.grad(ref, [t for t in inputs if t is not None], go.double())
+    for a, b in zip(got, want):
+        assert torch.allclose(a.double(), b.double(), atol=1e-5)
+    if p > 0:     # the same seed draws the same mask; the next call another one
+        torch.manual_seed(5)
+        assert torch.equal(_FusedAttention.apply(*inputs, h, p), out)
+        assert not torch.equal(_FusedAttention.apply(*inputs, h, p), out)
+
+
+@needs_cc
+def test_fused_attention_in_bf16_is_its_fp32_function_within_bf16_precision():
+    from rugbot.models.transformer import _FusedAttention
+    x = torch.randn(16, 11, 3 * 128).to(torch.bfloat16).requires_grad_()
+    x32 = x.detach().float().requires_grad_()
+    y, y32 = _FusedAttention.apply(x, None, 4, 0.0), _FusedAttention.apply(x32, None, 4, 0.0)
+    assert y.dtype == torch.bfloat16
+    assert (y.float() - y32).abs().max() < 0.02 * y32.abs().max()
+    go = torch.randn(y.shape)
+    (gx,), (gx32,) = torch.autograd.grad(y, x, go.bfloat16()), torch.autograd.grad(y32, x32, go)
+    assert gx.dtype == torch.bfloat16 and (gx.float() - gx32).abs().max() < 0.02 * gx32.abs().max()
+
+
+def test_fused_attention_refuses_what_it_cannot_compute():
+    from rugbot.params import ParamsError
+    with pytest.raises(ParamsError, match="train.attention: fused takes windows.width <= 64"):
+        load("quick", overrides={"train.attention": "fused", "windows.width": 65})
+    with pytest.raises(ValueError, match="windows.width <= 64"):
+        TransformerNet(13, 65, attention="fused")
+    if native.available():
+        from rugbot.models.transformer import _FusedAttention
+        with pytest.raises(ValueError, match="float32/bfloat16"):
+            _FusedAttention.apply(torch.randn(2, 3, 12, dtype=torch.float64), None, 2, 0.0)
+        with pytest.raises(ValueError, match="at most 64 frames"):
+            _FusedAttention.apply(torch.randn(2, 65, 12), None, 2, 0.0)
 
 
 @pytest.mark.parametrize("net", [lambda: TransformerNet(13, 11, center_token_only=True, attention="matmul"),
+                                 pytest.param(lambda: TransformerNet(13, 11, center_token_only=True, attention="fused"),
+                                              marks=needs_cc),
                                  lambda: LSTMNet(13), pytest.param(lambda: LSTMNet(13, kernel="fused"), marks=needs_cc),
-                                 lambda: Conv1DNet(13)], ids=["transformer", "lstm", "lstm-fused", "conv1d"])
+                                 lambda: Conv1DNet(13)], ids=["transformer", "transformer-fused", "lstm", "lstm-fused",
+                                                              "conv1d"])
 def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
     torch.manual_seed(0)
     m = net().eval()
@@ -324,15 +408,16 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
 # ------------------------------------------------------------------------------------------
 # Training with the options
 # ------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("masks", ["packed", pytest.param("fused", marks=needs_cc)])
-def test_the_fast_path_learns_and_is_deterministic(problem, masks):
+@pytest.mark.parametrize("masks,attention", [("packed", "matmul"), pytest.param("fused", "matmul", marks=needs_cc),
+                                             pytest.param("fused", "fused", marks=needs_cc)])
+def test_the_fast_path_learns_and_is_deterministic(problem, masks, attention):
     xtr, ytr, xte, yte = problem
     cfg = TrainConfig(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks=masks,
-                      attention="matmul", threads=1)
+                      attention=attention, threads=1)
 
     def train(seed):
         torch.manual_seed(seed)
-        net = TransformerNet(13, 11, center_token_only=True, attention="matmul")
+        net = TransformerNet(13, 11, center_token_only=True, attention=attention)
         h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
         return net, h
 

@@ -17,6 +17,10 @@ attention-probability dropout is ``self.attn_drop`` (an ``nn.Dropout``), so pack
 (``rugbot.train.PackedDropout``) reach it too; with SDPA the probabilities use torch's own dropout.
 With both options, the centre query's two ``bmm``s take their outer-product gradients as broadcast
 multiplies (:class:`_Bmm`), bitwise the same as autograd's (profiled: 16.1 -> 1.1 ms a step).
+
+``attention="fused"`` (a named speed option): the same function, the whole attention core -- scores,
+softmax, the probabilities' dropout and the weighted values -- in one C pass forward and one
+backward (:class:`_FusedAttention`, ``rugbot/native/attention.c``), with no head split or merge.
 """
 from __future__ import annotations
 
@@ -27,7 +31,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from rugbot import native
-from rugbot.train import TorchClassifier, dropout_add, engine_options, relu_dropout
+from rugbot.train import TorchClassifier, _fused_args, dropout_add, engine_options, relu_dropout
 from rugbot.params import TrainParams, TransformerParams, WindowParams
 
 _P, _T, _W = TransformerParams(), TrainParams(), WindowParams().width   # the defaults live in rugbot/params.py
@@ -38,10 +42,10 @@ class EncoderLayer(nn.Module):
 
     def __init__(self, d: int, heads: int, ff: int, dropout: float, attention: str = "sdpa"):
         super().__init__()
-        if attention not in ("sdpa", "matmul"):
-            raise ValueError(f"attention: {attention!r} is not one of sdpa, matmul")
+        if attention not in ("sdpa", "matmul", "fused"):
+            raise ValueError(f"attention: {attention!r} is not one of sdpa, matmul, fused")
         self.heads, self.p, self.attention = heads, dropout, attention
-        self.attn_drop = nn.Dropout(dropout)  # the matmul path's dropout on attention probabilities
+        self.attn_drop = nn.Dropout(dropout)  # the matmul path's dropout on attention probabilities (fused: its p)
         self.qkv = nn.Linear(d, 3 * d)       # packed in-projection, like nn.MultiheadAttention
         self.proj = nn.Linear(d, d)
         self.ff1, self.ff2 = nn.Linear(d, ff), nn.Linear(ff, d)
@@ -50,8 +54,9 @@ class EncoderLayer(nn.Module):
 
     def forward(self, x: torch.Tensor, center: int | None = None) -> torch.Tensor:
         B, T, d = x.shape                                         # (B, T, d)
-        if self.attention == "matmul":
-            a = self._matmul_attention(x, center)                 # (B, T|1, d)
+        if self.attention in ("matmul", "fused"):
+            core = self._matmul_attention if self.attention == "matmul" else self._fused_attention
+            a = core(x, center)                                   # (B, T|1, d)
             if center is not None:
                 x = x[:, center:center + 1]
         else:
@@ -88,6 +93,94 @@ class EncoderLayer(nn.Module):
         p = self.attn_drop(p)
         a = bmm(p.permute(1, 2, 0), v)                              # (BH, Tq, dh)
         return _MergeHeads.apply(a, h)                              # (B, Tq, d)
+
+
+    def _fused_attention(self, x: torch.Tensor, center: int | None) -> torch.Tensor:
+        """The same function as :meth:`_matmul_attention`, its core in one C pass per direction
+        (:class:`_FusedAttention`), read from and written to the projections' own layouts."""
+        d = x.shape[2]
+        p = self.attn_drop.p if self.training else 0.0
+        grad = torch.is_grad_enabled()                  # evaluation keeps no probabilities for a backward
+        if center is None:
+            return _FusedAttention.apply(self.qkv(x), None, self.heads, p, grad)
+        W, b = self.qkv.weight, self.qkv.bias
+        q = F.linear(x[:, center:center + 1], W[:d], b[:d])                    # (B, 1, d)
+        return _FusedAttention.apply(q, F.linear(x, W[d:], b[d:]), self.heads, p, grad)
+
+
+class _FusedAttention(torch.autograd.Function):
+    """``dropout(softmax(q k^T / sqrt(dh))) v`` for every head, with SDPA's math and dropout on the
+    probabilities, in C (``rugbot/native/attention.c``): from the packed in-projection (B, T, 3d)
+    (``kv`` None) or a query (B, Tq, d) and a key-value projection (B, T, 2d), to the merged
+    (B, Tq, d) output; the backward writes the gradients straight into those layouts. Dropout
+    decisions are SplitMix64 bits from a seed drawn from torch's generator, as the fused dropout
+    masks (recomputed in backward, not stored); the probabilities (B, h, Tq, T) are kept in fp32.
+
+    Profile that motivated it (the paper profile's fp32 step, one thread, batch 512, Intel Xeon at
+    2.0 GHz without AMX, ``attention="matmul"``): the attention core -- head split and merge copies
+    (27.8 ms), ``bmm`` (26.6 ms: (11 x 32) by (32 x 11) products, about 4 GFLOP/s), the key-major
+    transpose copies, softmax and the probabilities' dropout -- was 40 % of the step: a step with
+    the core replaced by a copy of v ran 124 ms against 202 ms (medians of four blocks of ten)."""
+
+    @staticmethod
+    def forward(ctx, q, kv, heads, p, grad=True):
+        packed = kv is None
+        B, Tq, n = q.shape
+        d = n // 3 if packed else n
+        src = q if packed else kv
+        if not packed and (kv.dtype != q.dtype or kv.shape[0] != B or kv.shape[2] != 2 * d):
+            raise ValueError(f"fused attention: kv {tuple(kv.shape)} {kv.dtype} does not match q {tuple(q.shape)} {q.dtype}")
+        q, src = q.contiguous(), src.contiguous()
+        Tk, es = src.shape[1], q.element_size()
+        # p = 0 (evaluation): no decisions, and no seed drawn from torch's generator
+        suf, seed, thresh, dscale = _fused_args(q, p) if p > 0.0 else (_fused_args(q, None), 0, 1 << 16, 1.0)
+        out = torch.empty(B, Tq, d, dtype=q.dtype)
+        need = grad and any(ctx.needs_input_grad[:2])
+        probs = torch.empty(B, heads, Tq, Tk, dtype=torch.float32) if need else None
+        ctx.args = (packed, B, Tq, Tk, heads, d, suf, seed, thresh, dscale)
+        ptrs = _layout(q, src, packed, d, es)
+        rc = getattr(native.library(), f"rb_attn_fwd_{suf}")(
+            *ptrs, out.data_ptr(), probs.data_ptr() if need else None, B, Tq, Tk, heads, d // heads,
+            1.0 / math.sqrt(d // heads), seed, thresh, dscale)
+        _check(rc, Tk, d // heads)
+        if need:
+            ctx.save_for_backward(q, src, probs)
+        return out
+
+    @staticmethod
+    def backward(ctx, g):
+        q, src, probs = ctx.saved_tensors
+        packed, B, Tq, Tk, heads, d, suf, seed, thresh, dscale = ctx.args
+        es = q.element_size()
+        g = g.contiguous().to(q.dtype)
+        gq = torch.empty_like(q)
+        gsrc = gq if packed else torch.empty_like(src)
+        rc = getattr(native.library(), f"rb_attn_bwd_{suf}")(
+            *_layout(q, src, packed, d, es), probs.data_ptr(), g.data_ptr(), *_layout(gq, gsrc, packed, d, es)[:3],
+            B, Tq, Tk, heads, d // heads, 1.0 / math.sqrt(d // heads), seed, thresh, dscale)
+        _check(rc, Tk, d // heads)
+        return gq, (None if packed else gsrc), None, None, None
+
+
+# the largest shape rugbot/native/attention.c computes (MAXK, MAXD there: vectors of 8 floats)
+FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM = 64, 128
+
+
+def _check(rc: int, frames: int, head_dim: int) -> None:
+    if rc == -2:
+        raise ValueError(f"train.attention=fused: {frames} frames, head size {head_dim}: the kernel takes at most "
+                         f"{FUSED_MAX_FRAMES} frames and a head size of {FUSED_MAX_HEAD_DIM} (use attention: matmul)")
+    if rc:
+        raise MemoryError("train.attention=fused: out of memory for the kernel's work space")
+
+
+def _layout(q: torch.Tensor, src: torch.Tensor, packed: bool, d: int, es: int) -> tuple:
+    """(q, k, v pointers, q's batch and token strides, kv's batch and token strides), in elements,
+    for a packed (B, T, 3d) ``q`` or a query ``q`` with a (B, T, 2d) key-value ``src``."""
+    kv = q if packed else src
+    k_ptr = kv.data_ptr() + (d if packed else 0) * es
+    v_ptr = k_ptr + d * es
+    return (q.data_ptr(), k_ptr, v_ptr, q.stride(0), q.stride(1), kv.stride(0), kv.stride(1))
 
 
 class _Bmm(torch.autograd.Function):
@@ -186,6 +279,10 @@ class TransformerNet(nn.Module):
                  heads: int = _P.heads, ff: int = _P.ff, dropout: float = _P.dropout, positional: str = _P.positional,
                  center_token_only: bool = False, attention: str = "sdpa"):
         super().__init__()
+        if attention == "fused" and (width > FUSED_MAX_FRAMES or d_model // heads > FUSED_MAX_HEAD_DIM):
+            raise ValueError(f"train.attention=fused takes windows.width <= {FUSED_MAX_FRAMES} and "
+                             f"transformer.d_model / heads <= {FUSED_MAX_HEAD_DIM} (got {width} and "
+                             f"{d_model // heads}); use attention: matmul")
         self.k, self.center_token_only = width // 2, center_token_only
         self.embed = nn.Linear(n_features, d_model)
         self.register_buffer("pos", sinusoidal(width, d_model) if positional == "sinusoidal" else torch.zeros(width, d_model))

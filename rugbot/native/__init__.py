@@ -1,6 +1,7 @@
 """Small C kernels the training engine can use, compiled on first use with the system's C compiler.
 
-:func:`library` compiles :data:`SOURCES` (``dropout.c``, ``lstm.c``, with the header ``bf16.h``)
+:func:`library` compiles :data:`SOURCES` (``dropout.c``, ``lstm.c``, ``attention.c``, with the headers
+``bf16.h``, ``exp.h``, ``splitmix.h``)
 with ``cc -O3 -march=native`` into one shared object in the cache (``RUGBOT_CACHE/native``),
 keyed by a hash of the sources, the compiler's version and the CPU's flags, so a changed source
 or another machine gets its own build. The shared object is written under a temporary name and
@@ -13,6 +14,7 @@ thread, batch 512, Intel AMX host, profiled self time 68 ms): the packed-bit mas
 (4.8 ms), their integer passes (2.9 ms) and the ``mul`` / ``mul_`` / ``addcmul`` calls that apply
 and scale them (7.3 ms, a few other multiplies among them) were 22 % of the step.
 ``lstm_kernel="fused"`` (rugbot.models.lstm) runs the LSTM's cells, one time step a call.
+``attention="fused"`` (rugbot.models.transformer) runs the attention core, one call a direction.
 """
 from __future__ import annotations
 
@@ -27,8 +29,8 @@ from functools import lru_cache
 from pathlib import Path
 
 HERE = Path(__file__).parent
-SOURCES = (HERE / "dropout.c", HERE / "lstm.c")
-HEADERS = (HERE / "bf16.h",)
+SOURCES = (HERE / "dropout.c", HERE / "lstm.c", HERE / "attention.c")
+HEADERS = (HERE / "bf16.h", HERE / "exp.h", HERE / "splitmix.h")
 
 
 class NativeUnavailable(RuntimeError):
@@ -116,6 +118,11 @@ def _compile_and_load() -> ctypes.CDLL:
         getattr(lib, f"rb_lstm_bwd_{suf}").argtypes = [P, P, P, P, P, P, P, P, I64, I64]
         for name in ("dropout", "dropout_add", "relu_dropout", "relu_dropout_bwd", "lstm_fwd", "lstm_bwd"):
             getattr(lib, f"rb_{name}_{suf}").restype = None
+        layout = [P, P, P, I64, I64, I64, I64]                # q, k, v and their strides
+        shape = [I64, I64, I64, I64, I64, F32, U64, U32, F32]  # B, Tq, Tk, H, dh, scale, seed, thresh, dscale
+        getattr(lib, f"rb_attn_fwd_{suf}").argtypes = layout + [P, P] + shape
+        getattr(lib, f"rb_attn_bwd_{suf}").argtypes = layout + [P, P, P, P, P] + shape
+        getattr(lib, f"rb_attn_fwd_{suf}").restype = getattr(lib, f"rb_attn_bwd_{suf}").restype = ctypes.c_int
     lib.rb_keep_mask.argtypes, lib.rb_keep_mask.restype = [P, I64, U64, U32], None
     for name in ("rb_gather_blocks", "rb_scatter_blocks"):
         getattr(lib, name).argtypes, getattr(lib, name).restype = [P, P, P, P, I64], None

@@ -11,19 +11,11 @@
 #include <string.h>
 
 #include "bf16.h"
+#include "splitmix.h"
 
 #if __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
 #error "the 16-bit lanes are read little-endian"
 #endif
-
-#define GOLDEN 0x9E3779B97F4A7C15ULL
-
-static inline uint64_t mix64(uint64_t z) {
-    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ULL;
-    z = (z ^ (z >> 27)) * 0x94D049BB133111EBULL;
-    return z ^ (z >> 31);
-}
-
 
 /* Blocks of BLK elements: first the block's BLK / 4 draws (a loop that vectorises), then one
  * pass that reads the draws as little-endian 16-bit lanes -- lane i % 4 of draw i / 4. */
