@@ -59,7 +59,7 @@ def git_commit(root: Path = REPO_ROOT) -> str:
 
 
 # What the outputs are a product of: the package, the source notebooks and the params files.
-CODE_GLOBS = ("rugbot/**/*.py", "rugbot/**/*.c", "notebooks/[0-9][0-9]_*.ipynb", "params/*.yaml")
+CODE_GLOBS = ("rugbot/**/*.py", "rugbot/**/*.c", "rugbot/**/*.h", "notebooks/[0-9][0-9]_*.ipynb", "params/*.yaml")
 
 
 def code_files(root: Path = REPO_ROOT) -> dict[str, str]:
