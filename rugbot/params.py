@@ -275,6 +275,9 @@ class TrainParams(_Section):
 # faithful path is the code's default), so that path is read from there, never typed again
 SPEED_OPTIONS = ("precision", "center_token_only", "dropout_masks", "attention", "lstm_kernel")
 
+# the largest shape attention: fused computes (MAXK, MAXD in rugbot/native/attention.c, in vectors of 8 floats)
+FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM = 64, 128
+
 
 def faithful_train() -> dict:
     """The paper's exact training path: every speed option at its default."""
@@ -479,11 +482,12 @@ class Params(_Section):
         if self.sim.knots_per_episode > self.warp.n_pairs:
             raise ValueError(f"sim.knots_per_episode ({self.sim.knots_per_episode}) exceeds warp.n_pairs "
                              f"({self.warp.n_pairs}): an episode ties its knots on consecutive pairs of one row")
-        if self.train.attention == "fused":          # the sizes rugbot/native/attention.c computes
+        if self.train.attention == "fused":
             head = self.models.transformer.d_model // self.models.transformer.heads
-            if self.windows.width > 64 or head > 128:
-                raise ValueError(f"train.attention: fused takes windows.width <= 64 and models.transformer.d_model / "
-                                 f"heads <= 128 (got {self.windows.width} and {head}); use matmul")
+            if self.windows.width > FUSED_MAX_FRAMES or head > FUSED_MAX_HEAD_DIM:
+                raise ValueError(f"train.attention: fused takes windows.width <= {FUSED_MAX_FRAMES} and "
+                                 f"models.transformer.d_model / heads <= {FUSED_MAX_HEAD_DIM} (got {self.windows.width} "
+                                 f"and {head}); use matmul")
         return self
 
     def hash(self) -> str:

@@ -32,7 +32,7 @@ from torch import nn
 
 from rugbot import native
 from rugbot.train import TorchClassifier, _fused_args, dropout_add, engine_options, relu_dropout
-from rugbot.params import TrainParams, TransformerParams, WindowParams
+from rugbot.params import FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM, TrainParams, TransformerParams, WindowParams
 
 _P, _T, _W = TransformerParams(), TrainParams(), WindowParams().width   # the defaults live in rugbot/params.py
 
@@ -131,14 +131,14 @@ class _FusedAttention(torch.autograd.Function):
         if not packed and (kv.dtype != q.dtype or kv.shape[0] != B or kv.shape[2] != 2 * d):
             raise ValueError(f"fused attention: kv {tuple(kv.shape)} {kv.dtype} does not match q {tuple(q.shape)} {q.dtype}")
         q, src = q.contiguous(), src.contiguous()
-        Tk, es = src.shape[1], q.element_size()
+        Tk = src.shape[1]
         # p = 0 (evaluation): no decisions, and no seed drawn from torch's generator
         suf, seed, thresh, dscale = _fused_args(q, p) if p > 0.0 else (_fused_args(q, None), 0, 1 << 16, 1.0)
         out = torch.empty(B, Tq, d, dtype=q.dtype)
         need = grad and any(ctx.needs_input_grad[:2])
         probs = torch.empty(B, heads, Tq, Tk, dtype=torch.float32) if need else None
         ctx.args = (packed, B, Tq, Tk, heads, d, suf, seed, thresh, dscale)
-        ptrs = _layout(q, src, packed, d, es)
+        ptrs = _layout(q, src, packed, d)
         rc = getattr(native.library(), f"rb_attn_fwd_{suf}")(
             *ptrs, out.data_ptr(), probs.data_ptr() if need else None, B, Tq, Tk, heads, d // heads,
             1.0 / math.sqrt(d // heads), seed, thresh, dscale)
@@ -151,19 +151,14 @@ class _FusedAttention(torch.autograd.Function):
     def backward(ctx, g):
         q, src, probs = ctx.saved_tensors
         packed, B, Tq, Tk, heads, d, suf, seed, thresh, dscale = ctx.args
-        es = q.element_size()
         g = g.contiguous().to(q.dtype)
         gq = torch.empty_like(q)
         gsrc = gq if packed else torch.empty_like(src)
         rc = getattr(native.library(), f"rb_attn_bwd_{suf}")(
-            *_layout(q, src, packed, d, es), probs.data_ptr(), g.data_ptr(), *_layout(gq, gsrc, packed, d, es)[:3],
+            *_layout(q, src, packed, d), probs.data_ptr(), g.data_ptr(), *_layout(gq, gsrc, packed, d)[:3],
             B, Tq, Tk, heads, d // heads, 1.0 / math.sqrt(d // heads), seed, thresh, dscale)
         _check(rc, Tk, d // heads)
         return gq, (None if packed else gsrc), None, None, None
-
-
-# the largest shape rugbot/native/attention.c computes (MAXK, MAXD there: vectors of 8 floats)
-FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM = 64, 128
 
 
 def _check(rc: int, frames: int, head_dim: int) -> None:
@@ -174,10 +169,10 @@ def _check(rc: int, frames: int, head_dim: int) -> None:
         raise MemoryError("train.attention=fused: out of memory for the kernel's work space")
 
 
-def _layout(q: torch.Tensor, src: torch.Tensor, packed: bool, d: int, es: int) -> tuple:
+def _layout(q: torch.Tensor, src: torch.Tensor, packed: bool, d: int) -> tuple:
     """(q, k, v pointers, q's batch and token strides, kv's batch and token strides), in elements,
     for a packed (B, T, 3d) ``q`` or a query ``q`` with a (B, T, 2d) key-value ``src``."""
-    kv = q if packed else src
+    kv, es = (q if packed else src), q.element_size()
     k_ptr = kv.data_ptr() + (d if packed else 0) * es
     v_ptr = k_ptr + d * es
     return (q.data_ptr(), k_ptr, v_ptr, q.stride(0), q.stride(1), kv.stride(0), kv.stride(1))
