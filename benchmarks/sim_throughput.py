@@ -13,13 +13,15 @@ Three numbers from the same model in the same run:
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from rugbot.gl import headless  # noqa: E402
+
+headless()   # before mujoco is imported
 
 import mujoco  # noqa: E402
 

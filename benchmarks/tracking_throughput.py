@@ -8,14 +8,11 @@ then times (a) decoding alone (the reference: no tracker can beat it) and (b) th
 ``RESULT tracking_throughput <fps> frames/s realtime_fps=20 ...``.
 """
 import argparse
-import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from rugbot import params  # noqa: E402

@@ -50,7 +50,7 @@ recordings:                 # §3.2
   width: 640                # 640x480: the 18 mm markers get ~29 px (at 320x240 ~14 px, too few when tilted)
   height: 480
   labels_fsm: warn          # boundary rows in an order the FSM forbids: warn (naming the rows), refuse, ignore
-  surrogate:                # the demonstrator's behaviour; reasons in rugbot/params.py and surrogate.py
+  surrogate:                # the demonstrator's behaviour; reasons in rugbot/params.py and rugbot/recordings/surrogate/motion.py
     workers: 2
     tempo_sigma: 0.12
     hesitation_prob: 0.15
@@ -81,7 +81,7 @@ train:                      # §2.4
   seeds: [0, 1, 2]
   # measured speed options (not the paper's; the paper's path is fp32 / false / torch / sdpa / torch):
   # F1 parity over the three seeds and speed-up in benchmarks/precision_parity.py, per option
-  # on small data in benchmarks/train_throughput.py; why each exists: rugbot/train.py
+  # on small data in benchmarks/train_throughput.py; why each exists: docs/engine.md
   precision: auto           # bf16 compute from fp32 master weights where the CPU has native bf16 (avx512_bf16/AMX), else fp32 (bf16 is emulated there, half the speed)
   center_token_only: true   # last layer: the centre token only (the same function)
   dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)

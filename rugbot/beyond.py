@@ -8,10 +8,10 @@ probabilities, and:
   F1@k; :mod:`rugbot.segments`) beside frame macro-F1, per test clip and pooled, with 95%
   intervals over clips;
 * :func:`decoding_table` -- the same predictions decoded under the cyclic FSM of Figure 3
-  (:class:`rugbot.segments.FsmDecoder`; durations from the real training clips' segments):
+  (:class:`rugbot.decoding.FsmDecoder`; durations from the real training clips' segments):
   offline Viterbi, and the causal forward filter a robot could run online, with its latency;
 * :func:`annotator_table` -- a second annotator (:func:`rugbot.recordings.second_annotations`):
-  agreement with the first, and the mixed Transformer scored against each;
+  agreement with the first (:mod:`rugbot.agreement`), and the mixed Transformer scored against each;
 * :func:`demonstrator_table` -- the stored models on a second demonstrator's clips
   (:func:`rugbot.recordings.second_demonstrator`), or on each demonstrator named by a recorded
   folder's ``demonstrators.csv``.
@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from rugbot import metrics, segments
+from rugbot import agreement, decoding, metrics, segments
 from rugbot.features import ablation_mask
 from rugbot.models import label as model_label
 from rugbot.recordings import FIRST
@@ -105,23 +105,23 @@ def segment_table(results: dict[tuple, RunResult], rows: pd.DataFrame, overlaps=
 # ------------------------------------------------------------------------------------------
 # FSM-constrained decoding
 # ------------------------------------------------------------------------------------------
-def fit_decoder(frame_table: pd.DataFrame, quantile: float = 0.05) -> segments.FsmDecoder:
+def fit_decoder(frame_table: pd.DataFrame, quantile: float = 0.05) -> decoding.FsmDecoder:
     """The FSM decoder with durations and transition shares from the real training clips (the
     domain being decoded: a person's tempo, not the robot's)."""
     m = (frame_table["domain"] == "real").to_numpy() & (frame_table["split"] == "train").to_numpy()
     if not m.any():
         raise ValueError("fit_decoder: the frame table has no real training clips to take durations from")
     t = frame_table.loc[m, ["episode", "label"]]
-    return segments.FsmDecoder.fit([g["label"].to_numpy() for _, g in t.groupby("episode", sort=False)], quantile=quantile)
+    return decoding.FsmDecoder.fit([g["label"].to_numpy() for _, g in t.groupby("episode", sort=False)], quantile=quantile)
 
 
 DECODERS = ("raw", "FSM Viterbi (offline)", "FSM filter (causal)")
 
 
-def decode_all(r: RunResult, decoder: segments.FsmDecoder) -> dict[str, np.ndarray]:
+def decode_all(r: RunResult, decoder: decoding.FsmDecoder) -> dict[str, np.ndarray]:
     """Per decoder, the test predictions of ``r``: raw argmax, Viterbi, causal filter."""
-    return {"raw": np.asarray(r.y_pred), "FSM Viterbi (offline)": segments.decode_clips(decoder, r.proba, r.clips),
-            "FSM filter (causal)": segments.decode_clips(decoder, r.proba, r.clips, causal=True)}
+    return {"raw": np.asarray(r.y_pred), "FSM Viterbi (offline)": decoding.decode_clips(decoder, r.proba, r.clips),
+            "FSM filter (causal)": decoding.decode_clips(decoder, r.proba, r.clips, causal=True)}
 
 
 def _latency(y, pred, clips) -> np.ndarray:
@@ -130,7 +130,7 @@ def _latency(y, pred, clips) -> np.ndarray:
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def decoding_table(results: dict[tuple, RunResult], rows: pd.DataFrame, decoder: segments.FsmDecoder,
+def decoding_table(results: dict[tuple, RunResult], rows: pd.DataFrame, decoder: decoding.FsmDecoder,
                    overlaps=segments.DEFAULT_OVERLAPS) -> tuple[pd.DataFrame, dict]:
     """Per model and decoder: macro-F1, Edit, F1@k, their change from the raw predictions, the two
     largest confusions, and the latency at true boundaries (frames until the new class is first
@@ -201,14 +201,14 @@ def annotator_table(frame_table: pd.DataFrame, labels_b: dict[str, np.ndarray], 
             raise ValueError(f"second annotator: clip {clip}: {len(b)} labelled frames, the frame table has {len(a)}")
         a_all.append(a)
         b_all.append(b)
-        offs.append(segments.boundary_offsets(a, b))
+        offs.append(agreement.boundary_offsets(a, b))
     if not a_all:
         return pd.DataFrame([{"Measure": "clips labelled by both", "Value": NO_SECOND}]), np.zeros(0)
     a, b, offs = np.concatenate(a_all), np.concatenate(b_all), np.concatenate(offs)
     o = offs[~np.isnan(offs)]
     rows = [{"Measure": "clips labelled by both", "Value": f"{len(a_all)}"},
             {"Measure": "frame agreement", "Value": f"{(a == b).mean():.3f}"},
-            {"Measure": "Cohen's kappa (frames)", "Value": f"{segments.cohen_kappa(a, b):.3f}"},
+            {"Measure": "Cohen's kappa (frames)", "Value": f"{agreement.cohen_kappa(a, b):.3f}"},
             {"Measure": "boundary offset B − A, frames: mean / median",
              "Value": f"{o.mean():+.2f} / {np.median(o):+.1f}" if len(o) else "—"},
             {"Measure": "boundary offset, 10th–90th percentile (frames)",

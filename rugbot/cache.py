@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
@@ -191,13 +192,17 @@ def stage_summary(path: str | Path, stages=("sim", "recordings", "vision embeddi
     return status, seconds
 
 
-def _sha256(path: Path) -> str:
-    import hashlib
+def file_sha256(path: str | Path, n: int | None = None) -> str:
+    """SHA-256 of a file's bytes as hex, read in 1 MiB chunks; the first ``n`` hex digits when given.
+
+    The package's one file hasher: seals (the whole digest), the cache keys of videos, boundary
+    files and truth sidecars, and a run manifest's code files (16 digits) all come from here.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
-    return h.hexdigest()
+    return h.hexdigest()[:n]
 
 
 def seal_path(path: str | Path) -> Path:
@@ -209,7 +214,7 @@ def seal(path: str | Path) -> Path:
     """Record what the cache entry at ``path`` is: its name (the key) and the SHA-256 and size of
     its bytes, in ``<path>.sha256`` (written atomically, after the entry)."""
     path = Path(path)
-    return write_json(seal_path(path), {"name": path.name, "sha256": _sha256(path), "bytes": path.stat().st_size})
+    return write_json(seal_path(path), {"name": path.name, "sha256": file_sha256(path), "bytes": path.stat().st_size})
 
 
 def check_sealed(path: str | Path, what: str) -> bool:
@@ -224,7 +229,7 @@ def check_sealed(path: str | Path, what: str) -> bool:
         s = json.loads(seal_path(path).read_text())
         if s.get("name") != path.name:
             why = f"sealed as {s.get('name')!r} (copied onto another entry's name?)"
-        elif s.get("bytes") != path.stat().st_size or s.get("sha256") != _sha256(path):
+        elif s.get("bytes") != path.stat().st_size or s.get("sha256") != file_sha256(path):
             why = "checksum mismatch (changed or cut short after it was written)"
     except FileNotFoundError:
         why = "no seal (written by an older version, or its writer was killed)"

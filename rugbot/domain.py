@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from rugbot.sequences import runs_of
 from rugbot.taxonomy import NAMES
 from rugbot.windows import episode_keys, window_index
 
@@ -50,13 +51,9 @@ def gap_table(ft: pd.DataFrame, features=SHARED) -> pd.DataFrame:
 
 def segment_durations(ft: pd.DataFrame) -> pd.DataFrame:
     """One row per labelled segment: ``domain, episode, class, frames`` (runs of one label within a recording)."""
-    keys = episode_keys(ft)
-    lab = ft["label"].to_numpy()
-    cut = np.flatnonzero((lab[1:] != lab[:-1]) | (keys[1:] != keys[:-1])) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [len(ft)]])
+    starts, ends, lab = runs_of(ft["label"].to_numpy(), episode_keys(ft))
     return pd.DataFrame({"domain": ft["domain"].to_numpy()[starts], "episode": ft["episode"].to_numpy()[starts],
-                         "class": [NAMES[i] for i in lab[starts]], "frames": ends - starts})
+                         "class": [NAMES[i] for i in lab], "frames": ends - starts})
 
 
 def duration_table(ft: pd.DataFrame) -> pd.DataFrame:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from rugbot import params as params_mod
 from rugbot.progress import PROGRESS_ENV, Tail
-from rugbot.cache import STAGE_LOG_ENV, out_dir as default_out_dir, stage_summary, write_json
+from rugbot.cache import STAGE_LOG_ENV, file_sha256, out_dir as default_out_dir, stage_summary, write_json
 from rugbot.params import REPO_ROOT
 
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
@@ -68,7 +68,7 @@ def code_files(root: Path = REPO_ROOT) -> dict[str, str]:
     for pattern in CODE_GLOBS:
         for f in sorted(root.glob(pattern)):
             if f.is_file() and "__pycache__" not in f.parts:
-                out[f.relative_to(root).as_posix()] = hashlib.sha256(f.read_bytes()).hexdigest()[:16]
+                out[f.relative_to(root).as_posix()] = file_sha256(f, 16)
     return dict(sorted(out.items()))
 
 

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from rugbot.features import FEATURE_NAMES, FrameTableError
+from rugbot.sequences import runs_of
 
 
 def episode_runs(keys: np.ndarray, name: str = "frame table") -> tuple[np.ndarray, np.ndarray]:
@@ -29,14 +30,7 @@ def episode_runs(keys: np.ndarray, name: str = "frame table") -> tuple[np.ndarra
     ``keys`` is one episode id per row; the rows of an episode must be contiguous (the
     frame-table contract sorts by episode, frame). Refuses an episode split into two runs.
     """
-    keys = np.asarray(keys)
-    n = len(keys)
-    if n == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    change = np.flatnonzero(keys[1:] != keys[:-1]) + 1
-    starts = np.concatenate([[0], change]).astype(np.int64)
-    ends = np.concatenate([change, [n]]).astype(np.int64)
-    run_keys = keys[starts]
+    starts, ends, run_keys = runs_of(keys)
     if len(set(run_keys.tolist())) != len(run_keys):
         seen, dup = set(), None
         for k in run_keys.tolist():

@@ -1,9 +1,15 @@
 import os
 
 import pytest
+import torch
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+# one torch thread, as each run of the paper's pool trains (rugbot.runs.run_many), whichever test
+# runs first (runs.run sets the count it is given; a test that trains through fit inherits this one)
+torch.set_num_threads(1)
+
+from rugbot.gl import headless
+
+headless()   # the whole session, papermill kernels included, renders headless
 
 
 @pytest.fixture

@@ -3,9 +3,6 @@ import os
 import shutil
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
 import cv2
 import numpy as np
 import pandas as pd

@@ -1,10 +1,13 @@
-"""Segment metrics and the FSM decoder (rugbot.segments), on hand-worked cases and brute force."""
+"""Segment metrics (rugbot.segments), the FSM decoder (rugbot.decoding), annotator agreement
+(rugbot.agreement) and the run-length helper (rugbot.sequences), on hand-worked cases and brute force."""
 import itertools
 
 import numpy as np
 import pytest
 
+from rugbot import agreement, decoding
 from rugbot import segments as sg
+from rugbot.sequences import runs_of
 from rugbot.taxonomy import N_CLASSES, TRANSITIONS, SubAction, is_allowed, row_sequence
 
 CYCLE3 = {0: (1,), 1: (2,), 2: (0,)}                 # toy cyclic FSM 0 -> 1 -> 2 -> 0
@@ -22,6 +25,24 @@ def _interior_ok(y, min_dur):
 def test_segments_runs_end_exclusive():
     assert sg.segments([0, 0, 1, 1, 1, 2]) == [(0, 0, 2), (1, 2, 5), (2, 5, 6)]
     assert sg.segments([3]) == [(3, 0, 1)]
+
+
+def test_runs_of_ends_exclusive_and_breaks_at_episodes():
+    starts, ends, values = runs_of([0, 0, 1, 1, 1, 2])
+    assert starts.tolist() == [0, 2, 5] and ends.tolist() == [2, 5, 6] and values.tolist() == [0, 1, 2]
+    assert starts.dtype == ends.dtype == np.int64
+    # a run also ends where the episode changes, even with the same label on both sides
+    starts, ends, values = runs_of([4, 4, 4, 4, 5], np.array(["a", "a", "b", "b", "b"], dtype=object))
+    assert starts.tolist() == [0, 2, 4] and ends.tolist() == [2, 4, 5] and values.tolist() == [4, 4, 5]
+    starts, ends, values = runs_of(np.zeros(0, np.int64))
+    assert starts.size == ends.size == values.size == 0 and starts.dtype == np.int64
+    # brute force: the runs tile the sequence, each one value, neighbours different
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        y = rng.integers(0, 3, rng.integers(1, 30))
+        starts, ends, values = runs_of(y)
+        assert starts[0] == 0 and ends[-1] == len(y) and (starts[1:] == ends[:-1]).all()
+        assert all((y[s:e] == v).all() for s, e, v in zip(starts, ends, values)) and (values[1:] != values[:-1]).all()
 
 
 def test_worked_example_edit_and_f1():
@@ -157,24 +178,24 @@ def test_segment_lengths_drop_edges():
     clips = [np.array([0, 0, 1, 1, 1, 2, 2, 0]),     # segments 0:2 1:3 2:2 0:1 -> interior 1:3, 2:2
              np.array([1, 1, 2, 2, 2, 2, 0]),        # segments 1:2 2:4 0:1     -> interior 2:4
              np.array([3, 3, 3])]                    # one segment: edge only
-    inner = sg.segment_lengths(clips)
+    inner = decoding.segment_lengths(clips)
     assert set(inner) == set(range(N_CLASSES))
     assert {c: v.tolist() for c, v in inner.items()} == {0: [], 1: [3], 2: [2, 4], 3: [], 4: [], 5: [], 6: []}
-    every = sg.segment_lengths(iter(clips), drop_edges=False)          # any iterable
+    every = decoding.segment_lengths(iter(clips), drop_edges=False)          # any iterable
     assert {c: v.tolist() for c, v in every.items()} == {0: [2, 1, 1], 1: [3, 2], 2: [2, 4], 3: [3], 4: [], 5: [], 6: []}
     # quantile 0 = the minimum, 1 = the maximum; classes with no complete segment get the floor
-    assert sg.min_durations(inner, quantile=0.0).tolist() == [1, 3, 2, 1, 1, 1, 1]
-    assert sg.min_durations(inner, quantile=1.0).tolist() == [1, 3, 4, 1, 1, 1, 1]
-    assert sg.min_durations(inner, quantile=0.0, floor=3).tolist() == [3, 3, 3, 3, 3, 3, 3]
+    assert decoding.min_durations(inner, quantile=0.0).tolist() == [1, 3, 2, 1, 1, 1, 1]
+    assert decoding.min_durations(inner, quantile=1.0).tolist() == [1, 3, 4, 1, 1, 1, 1]
+    assert decoding.min_durations(inner, quantile=0.0, floor=3).tolist() == [3, 3, 3, 3, 3, 3, 3]
 
 
 def test_min_durations_ignore_a_few_jittered_segments():
     # one 1-frame slip among 39 segments of 20 frames: the minimum is 1, the 5% quantile is 20
     # (numpy "lower": index floor(0.05 * 39) = 1 of the sorted lengths)
     lengths = {0: np.array([1] + [20] * 39), 1: np.array([7, 9, 8])}
-    assert sg.min_durations(lengths).tolist() == [20, 7]
-    assert sg.min_durations(lengths, quantile=0.0).tolist() == [1, 7]
-    assert sg.min_durations(lengths, n_classes=3).tolist() == [20, 7, 1]
+    assert decoding.min_durations(lengths).tolist() == [20, 7]
+    assert decoding.min_durations(lengths, quantile=0.0).tolist() == [1, 7]
+    assert decoding.min_durations(lengths, n_classes=3).tolist() == [20, 7, 1]
 
 
 # --------------------------------------------------------------------------- the decoder: parameters
@@ -186,7 +207,7 @@ def test_decoder_parameters_by_hand():
     counts[SubAction.BEAT, SubAction.ADVANCE] = 3                     # BEAT -> ADVANCE 3 times, -> RESET once
     counts[SubAction.BEAT, SubAction.RESET] = 1
     counts[SubAction.LOOP_L, SubAction.GRASP] = 9                     # forbidden: ignored
-    d = sg.FsmDecoder([2, 1, 1, 1, 3, 1, 1], [5, 1, 1, 1, 2, 1, 4], counts)
+    d = decoding.FsmDecoder([2, 1, 1, 1, 3, 1, 1], [5, 1, 1, 1, 2, 1, 4], counts)
     assert d.p_leave[0] == pytest.approx(1 / 4)
     assert d.p_leave[4] == pytest.approx(1.0)
     assert d.p_leave[6] == pytest.approx(1 / 4)
@@ -206,7 +227,7 @@ def test_fit_from_label_sequences():
         for c, n in list(zip(seq, d))[1:-1]:
             durs[int(c)].append(n)
         clips.append(np.repeat(np.array(seq, dtype=int), d))
-    dec = sg.FsmDecoder.fit(clips, quantile=0.0)
+    dec = decoding.FsmDecoder.fit(clips, quantile=0.0)
     # RESET only ends clips (edge): min_dur and mean_len come from its edge segments, not the floor 1
     resets = [int(np.sum(y == 6)) for y in clips]
     assert dec.min_dur.tolist() == [min(durs[c]) for c in range(6)] + [min(resets)]
@@ -224,7 +245,7 @@ def test_viterbi_avoids_a_forbidden_jump():
     # frames 0-2 favour class 0, frames 3-5 class 2 (frame 3 a little of class 1): 0 -> 2 is forbidden
     p = np.array([[0.9, 0.05, 0.05]] * 3 + [[0.05, 0.3, 0.65]] + [[0.05, 0.05, 0.9]] * 2)
     assert p.argmax(1).tolist() == [0, 0, 0, 2, 2, 2]
-    d = sg.FsmDecoder([1, 1, 1], [2.0, 2.0, 2.0], transitions=CYCLE3, n_classes=3)
+    d = decoding.FsmDecoder([1, 1, 1], [2.0, 2.0, 2.0], transitions=CYCLE3, n_classes=3)
     # allowed candidates through class 1: 0 0 0 1 2 2 (emissions .9^3 * .3 * .9^2) beats
     # 0 0 1 2 2 2 (.9^2 * .05 * .65 * .9^2) with the same transitions (2 exits, 3 stays)
     assert d.decode(p).tolist() == [0, 0, 0, 1, 2, 2]
@@ -238,10 +259,10 @@ def test_min_duration_removes_one_frame_noise():
     p[4] = [0.001, 0.998, 0.001]
     # min_dur 1: flicker gain log(.998/.001) = 6.9 > cost of two exits instead of two stays
     #   2 * (log(.1 * .5) - log(.9)) = 5.8, so the flicker stays
-    loose = sg.FsmDecoder([1, 1, 1], [10.0, 10.0, 10.0], transitions=ALL3, n_classes=3)
+    loose = decoding.FsmDecoder([1, 1, 1], [10.0, 10.0, 10.0], transitions=ALL3, n_classes=3)
     assert loose.decode(p).tolist() == p.argmax(1).tolist()
     # min_dur 3: a class-1 segment must last 3 frames (frames 5, 6 cost 2 * log 8 more): removed
-    strict = sg.FsmDecoder([3, 3, 3], [10.0, 10.0, 10.0], transitions=ALL3, n_classes=3)
+    strict = decoding.FsmDecoder([3, 3, 3], [10.0, 10.0, 10.0], transitions=ALL3, n_classes=3)
     assert strict.decode(p).tolist() == y.tolist()
 
 
@@ -276,7 +297,7 @@ def _path_logprob(y, dec, logp, transitions, start):
 ])
 def test_viterbi_equals_brute_force(min_dur, mean_len, transitions):
     counts = np.array([[0, 5, 1], [0, 0, 0], [0, 0, 0]])
-    dec = sg.FsmDecoder(min_dur, mean_len, counts, transitions=transitions, n_classes=3)
+    dec = decoding.FsmDecoder(min_dur, mean_len, counts, transitions=transitions, n_classes=3)
     rng = np.random.default_rng(sum(min_dur))
     seqs = [np.array(s) for s in itertools.product(range(3), repeat=6)]
     for _ in range(8):
@@ -296,7 +317,7 @@ def _fit_real():
         seq = row_sequence(int(rng.integers(2, 5)))
         y = np.repeat(np.array(seq, dtype=int), rng.integers(15, 60, len(seq)))
         clips.append(y[int(rng.integers(0, 20)):])
-    return sg.FsmDecoder.fit(clips)
+    return decoding.FsmDecoder.fit(clips)
 
 
 def test_random_probabilities_respect_fsm_and_durations():
@@ -320,7 +341,7 @@ def test_decode_clips_aligns_with_input():
     riffle = rng.permutation(300)                      # clips interleaved; each clip's frames in riffle order
     pr, cr = p[riffle], clips[riffle]
     for causal, run in ((False, dec.decode), (True, dec.filter)):
-        out = sg.decode_clips(dec, pr, cr, causal=causal)
+        out = decoding.decode_clips(dec, pr, cr, causal=causal)
         for c in (0, 1, 2):
             m = cr == c
             assert out[m].tolist() == run(pr[m]).tolist()
@@ -342,7 +363,7 @@ def test_filter_is_causal():
 
 def test_filter_equals_brute_force_posterior():
     transitions = BRANCH3
-    dec = sg.FsmDecoder([1, 2, 2], [2.5, 3.0, 4.0], [[0, 5, 1], [0, 0, 0], [0, 0, 0]],
+    dec = decoding.FsmDecoder([1, 2, 2], [2.5, 3.0, 4.0], [[0, 5, 1], [0, 0, 0], [0, 0, 0]],
                         transitions=transitions, n_classes=3)
     rng = np.random.default_rng(7)
     p = rng.dirichlet(np.ones(3), size=5)
@@ -359,7 +380,7 @@ def test_filter_equals_brute_force_posterior():
 
 def test_decoder_speed():
     import time
-    d = sg.FsmDecoder(np.full(7, 60), np.full(7, 80.0))                 # 420 expanded states
+    d = decoding.FsmDecoder(np.full(7, 60), np.full(7, 80.0))                 # 420 expanded states
     p = np.random.default_rng(0).dirichlet(np.ones(7), size=335)
     d.decode(p)
     t0 = time.perf_counter()
@@ -385,15 +406,15 @@ def test_boundary_latency_by_hand():
 def test_boundary_offsets_by_hand():
     a = [0] * 5 + [1] * 5 + [2] * 5                  # boundaries 5 (0->1), 10 (1->2)
     b = [0] * 8 + [1] * 5 + [2] * 2                  # shifted late by 3: 8 (0->1), 13 (1->2)
-    assert sg.boundary_offsets(a, b).tolist() == [3, 3]
-    assert sg.boundary_offsets(b, a).tolist() == [-3, -3]
+    assert agreement.boundary_offsets(a, b).tolist() == [3, 3]
+    assert agreement.boundary_offsets(b, a).tolist() == [-3, -3]
     # b has no 1 -> 2 boundary: NaN
-    off = sg.boundary_offsets(a, [0] * 4 + [1] * 11)
+    off = agreement.boundary_offsets(a, [0] * 4 + [1] * 11)
     assert off[0] == -1 and np.isnan(off[1])
     # nearest boundary with the same pair: b's 0->1 at 3 and 7 (its 1->0 at 6 does not count); tie -> earlier
     a2 = [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]              # 0->1 at 5
     b2 = [0, 0, 0, 1, 1, 1, 0, 1, 1, 1]              # 0->1 at 3, 1->0 at 6, 0->1 at 7
-    assert sg.boundary_offsets(a2, b2).tolist() == [-2]
+    assert agreement.boundary_offsets(a2, b2).tolist() == [-2]
 
 
 def test_cohen_kappa_equals_sklearn():
@@ -402,10 +423,10 @@ def test_cohen_kappa_equals_sklearn():
     for n, agree in ((50, 0.0), (300, 0.6), (1000, 0.9)):
         a = rng.integers(0, 7, n)
         b = np.where(rng.random(n) < agree, a, rng.integers(0, 5, n))
-        assert sg.cohen_kappa(a, b) == pytest.approx(cohen_kappa_score(a, b))
+        assert agreement.cohen_kappa(a, b) == pytest.approx(cohen_kappa_score(a, b))
     a = rng.integers(0, 7, 40)
-    assert sg.cohen_kappa(a, a) == pytest.approx(1.0)
-    assert np.isnan(sg.cohen_kappa([2, 2, 2], [2, 2, 2]))          # p_e = 1: undefined
+    assert agreement.cohen_kappa(a, a) == pytest.approx(1.0)
+    assert np.isnan(agreement.cohen_kappa([2, 2, 2], [2, 2, 2]))          # p_e = 1: undefined
 
 
 def test_top_confusions_by_hand():
@@ -443,18 +464,18 @@ def test_bad_input_names_the_argument():
     with pytest.raises(ValueError, match="clips: length 3"):
         sg.segment_scores(y, y, [0, 0, 1])
     with pytest.raises(ValueError, match="b: length"):
-        sg.cohen_kappa(y, [0, 1])
+        agreement.cohen_kappa(y, [0, 1])
     with pytest.raises(ValueError, match="b: length"):
-        sg.boundary_offsets(y, [0, 1])
+        agreement.boundary_offsets(y, [0, 1])
     with pytest.raises(ValueError, match=r"labels_by_clip\[1\]: empty"):
-        sg.segment_lengths([[0, 1], []])
+        decoding.segment_lengths([[0, 1], []])
     with pytest.raises(ValueError, match="labels_by_clip: no clips"):
-        sg.FsmDecoder.fit([])
+        decoding.FsmDecoder.fit([])
     with pytest.raises(ValueError, match="min_dur"):
-        sg.FsmDecoder([0, 1, 1, 1, 1, 1, 1], np.full(7, 5.0))
+        decoding.FsmDecoder([0, 1, 1, 1, 1, 1, 1], np.full(7, 5.0))
     with pytest.raises(ValueError, match="mean_len"):
-        sg.FsmDecoder(np.ones(7, int), [np.nan] * 7)
-    dec = sg.FsmDecoder(np.ones(7, int), np.full(7, 5.0))
+        decoding.FsmDecoder(np.ones(7, int), [np.nan] * 7)
+    dec = decoding.FsmDecoder(np.ones(7, int), np.full(7, 5.0))
     p = np.full((4, 7), 1 / 7)
     bad = p.copy()
     bad[2, 3] = np.nan
@@ -468,10 +489,10 @@ def test_bad_input_names_the_argument():
         with pytest.raises(ValueError, match="proba: values must be probabilities"):
             run(-p)
     with pytest.raises(ValueError, match="clips: length"):
-        sg.decode_clips(dec, p, [0, 0, 1])
+        decoding.decode_clips(dec, p, [0, 0, 1])
 
 
 def test_real_fsm_is_the_default():
-    d = sg.FsmDecoder(np.ones(7, int), np.full(7, 3.0))
+    d = decoding.FsmDecoder(np.ones(7, int), np.full(7, 3.0))
     for a in range(7):
         assert set(np.flatnonzero(d.exit_prob[a])) == {int(b) for b in TRANSITIONS[SubAction(a)]}

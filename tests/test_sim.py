@@ -8,14 +8,11 @@ import pandas as pd
 import pytest
 
 from rugbot import params as P
+from rugbot import sim
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
+from rugbot.sim import episode as E
+from rugbot.sim import table as T
 from rugbot.taxonomy import N_CLASSES, SubAction
-
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-
-from rugbot import sim  # noqa: E402
-from rugbot.sim import episode as E  # noqa: E402
-from rugbot.sim import table as T  # noqa: E402
 
 
 def with_sim(p, **kw):

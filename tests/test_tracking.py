@@ -3,9 +3,6 @@ import json
 import os
 import re
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
 import cv2
 import numpy as np
 import pandas as pd

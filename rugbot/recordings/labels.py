@@ -112,13 +112,6 @@ def frame_labels(rows: list[tuple[int, int, int]]) -> np.ndarray:
     return out
 
 
-def rows_from_frames(labels) -> list[tuple[int, int, int]]:
-    """Boundary rows of a per-frame label array (consecutive equal labels form one row)."""
-    labels = np.asarray(labels)
-    cuts = [0] + [i for i in range(1, len(labels)) if labels[i] != labels[i - 1]] + [len(labels)]
-    return [(cuts[i], cuts[i + 1] - 1, int(labels[cuts[i]])) for i in range(len(cuts) - 1)]
-
-
 def write_boundaries(path: str | Path, clip: str, rows) -> Path:
     """Write a boundary file atomically (labels by name). Only a ``.csv`` name is written, so a
     slip cannot overwrite a clip's video."""

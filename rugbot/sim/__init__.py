@@ -12,10 +12,9 @@ Modules: :mod:`.scene` (MjSpec composition, overhead camera), :mod:`.ik`, :mod:`
 :mod:`.episode` (plan, simulate, record, validate), :mod:`.table` (the dataset), :mod:`.yarn` and
 :mod:`.render` (Figure 5 and the feature trace; rendering is never needed for the features).
 """
-import os as _os
+from rugbot.gl import headless
 
-_os.environ.setdefault("MUJOCO_GL", "osmesa")
-_os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+headless()   # before any module of this package imports mujoco
 
 from rugbot.sim.table import (CODE_VERSION, SimDatasetError, class_counts, dataset, replay,  # noqa: E402
                                 validation_counts, validation_report)

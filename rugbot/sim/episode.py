@@ -33,6 +33,7 @@ from scipy.interpolate import CubicSpline, PchipInterpolator
 from rugbot.features import FEATURE_NAMES, group_columns
 from rugbot.knot import KNOT, Knot, start_pair
 from rugbot.params import Params
+from rugbot.sequences import runs_of
 from rugbot.sim import scene as scene_mod
 from rugbot.sim.ik import IKError
 from rugbot.sim.primitives import GRIP_CLOSED, Library
@@ -200,14 +201,6 @@ def features(sc: scene_mod.Scene, tip: np.ndarray, base: np.ndarray, qpos: np.nd
     return np.column_stack([pos, vel, dvec, eng, grip, joints]).astype(np.float32)
 
 
-def _segments(labels: np.ndarray):
-    """(label, first, last) runs of equal labels."""
-    cut = np.flatnonzero(np.diff(labels)) + 1
-    starts = np.concatenate([[0], cut])
-    ends = np.concatenate([cut, [len(labels)]]) - 1
-    return [(int(labels[a]), int(a), int(b)) for a, b in zip(starts, ends)]
-
-
 def validate(table: pd.DataFrame, joint_range: np.ndarray, params: Params) -> None:
     """Raise :class:`EpisodeRejected` naming the first problem of an episode's frame table.
 
@@ -225,7 +218,8 @@ def validate(table: pd.DataFrame, joint_range: np.ndarray, params: Params) -> No
         r, c = np.argwhere(bad)[0]
         raise EpisodeRejected("non_finite", f"non-finite {FEATURE_NAMES[c]} at frame {r}")
     col = {n: i for i, n in enumerate(FEATURE_NAMES)}
-    for label, a, b in _segments(lab):
+    starts, ends, labels = runs_of(lab)
+    for label, a, b in zip(map(int, labels), map(int, starts), map(int, ends - 1)):   # b: the segment's last frame
         name = SubAction(label).name
         if label in (SubAction.LOOP_R, SubAction.LOOP_L) and x[a:b + 1, col["hook_engaged"]].max() < 0.5:
             raise EpisodeRejected("loop_not_engaged", f"{name} at frames {a}-{b} never engages a warp thread")

@@ -6,20 +6,16 @@ render at a few frames per second, so Figure 5 renders just five images.
 """
 from __future__ import annotations
 
-import os
+import matplotlib.pyplot as plt
+import mujoco  # the backend is chosen by rugbot.gl.headless(), which rugbot.sim calls first
+import numpy as np
+from matplotlib.patches import Patch, Rectangle
 
-os.environ.setdefault("MUJOCO_GL", "osmesa")
-os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
-
-import matplotlib.pyplot as plt  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-from matplotlib.patches import Patch, Rectangle  # noqa: E402
-
-from rugbot.features import FEATURE_NAMES  # noqa: E402
-from rugbot.sim import yarn  # noqa: E402
-from rugbot.sim.episode import Context, Episode  # noqa: E402
-from rugbot.taxonomy import ABBREVS, COLOURS, NAMES, SubAction  # noqa: E402
+from rugbot.features import FEATURE_NAMES
+from rugbot.sequences import runs_of
+from rugbot.sim import yarn
+from rugbot.sim.episode import Context, Episode
+from rugbot.taxonomy import ABBREVS, COLOURS, NAMES, SubAction
 
 YARN_RGBA = np.array([0.80, 0.08, 0.10, 1.0], dtype=np.float32)
 
@@ -159,11 +155,11 @@ def trace_figure(ep: Episode, title: str = ""):
     fig, axes = plt.subplots(len(groups) + 1, 1, figsize=(13.5, 8.5), sharex=True,
                              gridspec_kw={"height_ratios": [0.35] + [1] * len(groups)})
     band = axes[0]
-    cut = np.flatnonzero(np.diff(lab)) + 1
-    for a, b in zip(np.concatenate([[0], cut]), np.concatenate([cut, [len(lab)]])):
-        band.axvspan(a - 0.5, b - 0.5, color=COLOURS[lab[a]], lw=0)
+    starts, ends, labels = runs_of(lab)
+    for a, b, c in zip(starts, ends, labels):
+        band.axvspan(a - 0.5, b - 0.5, color=COLOURS[c], lw=0)
         if b - a > 12:
-            band.text((a + b) / 2, 0.5, ABBREVS[lab[a]], ha="center", va="center", fontsize=7, color="white")
+            band.text((a + b) / 2, 0.5, ABBREVS[c], ha="center", va="center", fontsize=7, color="white")
     band.set_yticks([])
     band.set_ylabel("label", rotation=0, ha="right", va="center")
     for ax, (name, cols) in zip(axes[1:], groups):
@@ -172,7 +168,7 @@ def trace_figure(ep: Episode, title: str = ""):
         ax.set_ylabel(name, fontsize=8)
         # beside the panel, not over its curves
         ax.legend(loc="upper left", bbox_to_anchor=(1.005, 1.0), fontsize=7, frameon=False, borderaxespad=0)
-        for a in cut:
+        for a in starts[1:]:
             ax.axvline(a - 0.5, color="0.85", lw=0.5, zorder=0)
     axes[-1].set_xlabel("frame (20 fps)")
     axes[-1].set_xlim(-0.5, len(t) - 0.5)

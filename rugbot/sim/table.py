@@ -21,6 +21,7 @@ from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checke
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.knot import KNOT, ChoreographyError
 from rugbot.params import Params, stable_hash
+from rugbot.sequences import runs_of
 from rugbot.taxonomy import NAMES
 
 CODE_VERSION = "sim-2"   # sim-2: primitives execute the choreography of rugbot.knot
@@ -56,7 +57,6 @@ def _init(params_json: str, parent_pid: int | None = None):
     if parent_pid is not None:
         from rugbot.workers import die_with_parent
         die_with_parent(parent_pid)
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
     from rugbot.sim.episode import Context
     _CTX = Context(Params.model_validate_json(params_json))
 
@@ -208,9 +208,5 @@ def class_counts(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _segment_lengths(df: pd.DataFrame) -> pd.Series:
-    lab = df["label"].to_numpy()
-    ep = df["episode"].to_numpy()
-    cut = np.flatnonzero((np.diff(lab) != 0) | (ep[1:] != ep[:-1])) + 1
-    starts = np.concatenate([[0], cut])
-    lens = np.diff(np.concatenate([starts, [len(lab)]]))
-    return pd.Series(lens).groupby(lab[starts]).mean()
+    starts, ends, labels = runs_of(df["label"].to_numpy(), df["episode"].to_numpy())
+    return pd.Series(ends - starts).groupby(labels).mean()

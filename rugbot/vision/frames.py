@@ -18,7 +18,6 @@ end of the video) is skipped and counted in a :class:`DecodeReport`; the other f
 """
 from __future__ import annotations
 
-import hashlib
 import os
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rugbot.cache import file_sha256
 from rugbot.features import FEATURE_NAMES
 
 ID_COLUMNS = ("episode", "frame")
@@ -228,11 +228,7 @@ def file_digest(path: str | Path) -> str:
         return "missing"
     key = (str(p.resolve()), st.st_size, st.st_mtime_ns)
     if key not in _DIGESTS:
-        h = hashlib.sha256()
-        with open(p, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        _DIGESTS[key] = h.hexdigest()[:16]
+        _DIGESTS[key] = file_sha256(p, 16)
     return _DIGESTS[key]
 
 

@@ -21,10 +21,9 @@ Every physical number carries the reason it has that value. None was tuned to mo
 paper's result numbers; tracking coverage *emerges* from fin foreshortening, finger occlusion
 and the left hand passing over the tape.
 """
-import os as _os
+from rugbot.gl import headless
 
-_os.environ.setdefault("MUJOCO_GL", "osmesa")
-_os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+headless()   # before any module of this package imports mujoco
 
 from rugbot.recordings.surrogate.annotator import annotate  # noqa: E402
 from rugbot.recordings.surrogate.clip import (SURROGATE_VERSION, calibration, render_clip, render_still,  # noqa: E402

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from rugbot.sequences import runs_of
+
 
 def annotate(labels: np.ndarray, rng: np.random.Generator, jitter: int, segment=None) -> list[tuple[int, int, int]]:
     """Boundary rows (start, end, label) of a per-frame label array, each inner boundary moved by a few frames.
@@ -13,7 +15,7 @@ def annotate(labels: np.ndarray, rng: np.random.Generator, jitter: int, segment=
     """
     n = len(labels)
     seg = labels if segment is None else np.asarray(segment)
-    cuts = [0] + [i for i in range(1, n) if seg[i] != seg[i - 1]] + [n]
+    cuts = runs_of(seg)[0].tolist() + [n]
     offsets = [int(np.clip(np.round(rng.normal(0, jitter / 2)), -jitter, jitter)) if jitter else 0 for _ in cuts[1:-1]]
     return _rows(labels, cuts, offsets)
 
@@ -27,7 +29,7 @@ def annotate_late(labels: np.ndarray, rng: np.random.Generator, delay_frames: fl
     """
     labels = np.asarray(labels)
     n = len(labels)
-    cuts = [0] + [i for i in range(1, n) if labels[i] != labels[i - 1]] + [n]
+    cuts = runs_of(labels)[0].tolist() + [n]
     lo, hi = delay_frames - 3 * sd_frames, delay_frames + 3 * sd_frames
     offsets = [int(np.round(np.clip(delay_frames + rng.normal(0, sd_frames) if sd_frames else delay_frames, lo, hi)))
                for _ in cuts[1:-1]]

@@ -145,7 +145,7 @@ def render_clip(job: dict) -> dict:
                 if S == 1:
                     vw.write(render())
                     continue
-                cv2.accumulate(render(), acc)     # acc += frame, exact in float32 (numpy's += took ~3x as long)
+                cv2.accumulate(render(), acc)     # acc += frame, exact in float32
                 if k % S == S - 1:
                     vw.write(np.round(acc / S).astype(np.uint8))
                     acc[:] = 0

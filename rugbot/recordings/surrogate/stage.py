@@ -6,11 +6,10 @@ appears when its knot is tied); each frame renders only the moving parts (hook, 
 keeps their pixels where they lie in front of the still scene's depth -- within their projected
 bounding box. Every geom is opaque and lit by the headlight alone, so a pixel's colour is that of
 its nearest fragment whichever pass drew it: the frame is bitwise :meth:`Stage.render_whole`'s
-(tests compare them, and with ``mujoco.Renderer``). Profile that motivated it (one thread, the
-paper profile's 640x480, Intel Xeon without AMX): a whole render took 15 ms, of which the 31
-still geoms about 10 (the 16 thread capsules alone ~6); a paper-profile clip renders 3 times a
-frame for its motion blur, and rendering was ~90 % of the recordings stage
-(``benchmarks/tracking_throughput.py``: one clip rendered in 18.0 s, tracked in 1.8 s).
+(tests compare them, and with ``mujoco.Renderer``). Why: most of a whole render is the still
+geoms, a paper-profile clip renders 3 times a frame for its motion blur, and rendering is most of
+the recordings stage (``benchmarks/tracking_throughput.py`` times rendering against tracking;
+``benchmarks/surrogate_render.py`` composited against whole renders).
 """
 from __future__ import annotations
 
@@ -28,9 +27,8 @@ def _quat_z_to(d: np.ndarray) -> np.ndarray:
     """Quaternion rotating +z onto unit vector d: (1 + z.d, z x d), normalised.
 
     z.d and z x d are written out term by term as numpy's dot and cross compute them for
-    z = (0, 0, 1), so the result is bitwise theirs (tests check it); ``np.cross`` made this
-    134 us a call, now about 10 us, and a paper-profile clip calls it 15 times for each of its
-    915 renders."""
+    z = (0, 0, 1), so the result is bitwise theirs (tests check it) without ``np.cross``'s
+    overhead on 3-vectors; a clip calls it 15 times a render."""
     d = d / (np.linalg.norm(d) + 1e-12)
     if d[2] < -0.999999:
         return np.array([0.0, 1.0, 0.0, 0.0])
@@ -173,14 +171,13 @@ class Stage:
         sub = cv2.cvtColor(cv2.flip(rgb, 0), cv2.COLOR_RGB2BGR)
         # the later-drawn fragment wins a tie of depth (MuJoCo's reversed-z test is >=), as the moving geoms did
         near = cv2.compare(cv2.flip(dm, 0), depth[rows, cols], cv2.CMP_GE)
-        cv2.copyTo(sub, near, out[rows, cols])     # into the view: OpenCV's masked copy (numpy's where= took 2.5x as long)
+        cv2.copyTo(sub, near, out[rows, cols])     # into the view: OpenCV's masked copy
         return out
 
     def render_whole(self) -> np.ndarray:
         """The current frame rendered in one pass (every geom), BGR uint8: the reference
-        :meth:`render` is checked against. The channel swap is OpenCV's: numpy's
-        ``ascontiguousarray(rgb[:, :, ::-1])`` took 4.5 ms a 640x480 frame, cvtColor 0.09 ms (the
-        same bytes)."""
+        :meth:`render` is checked against. The channel swap is OpenCV's (the same bytes as numpy's
+        strided copy ``ascontiguousarray(rgb[:, :, ::-1])``, in one pass)."""
         import cv2
         self.mj.mj_forward(self.model, self.data)
         self._update("whole")
