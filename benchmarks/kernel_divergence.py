@@ -56,25 +56,26 @@ def child(args) -> None:
     import torch
 
     from rugbot import data, metrics, models, params as params_mod, runs
-    from rugbot.train import TrainConfig, _forward_fn, class_weights, fit, predict_logits
+    from rugbot.engine.dropout import use_packed_dropout
+    from rugbot.engine.precision import forward_fn
+    from rugbot.train import class_weights, fit, predict_logits
 
     threads = int(os.environ.get("RUGBOT_BENCH_THREADS", "1"))
-    p = params_mod.load(args.profile, overrides={"train.max_train_windows": args.windows, "train.epochs": args.epochs})
+    fast = args.precision != "fp32"
+    p = params_mod.load(args.profile, overrides={
+        "train.max_train_windows": args.windows, "train.epochs": args.epochs, "train.device": "cpu",
+        "train.precision": args.precision, "train.center_token_only": fast,
+        "train.dropout_masks": "packed" if fast else "torch", "train.attention": "matmul" if fast else "sdpa"})
     ft = data.frame_table(p, progress=False)
     spec = runs.make_spec(p, ft, "transformer", "mixed", seed=0)
     (xtr, ytr, _), (xva, yva, _), (xte, yte, _) = runs.datasets(spec, ft)
-    fast = args.precision != "fp32"
-    hyper = dict(spec.hyper, center_token_only=fast) if "center_token_only" in spec.hyper else spec.hyper
-    train = dict(spec.train, precision=args.precision, dropout_masks="packed" if fast else "torch",
-                 attention="matmul" if fast else "sdpa", device="cpu")
-    m = models.build("transformer", hyper, train, seed=0, progress=False, threads=threads)
+    m = models.build("transformer", spec.hyper, spec.train, seed=0, progress=False)
+    cfg = spec.train
+    torch.set_num_threads(threads)
     # the gradient of the first batch from the initial weights
     torch.manual_seed(0)
     net = m.build(xtr.n_features)
-    cfg = TrainConfig(**train, threads=threads)
-    torch.set_num_threads(threads)
     if cfg.dropout_masks == "packed":
-        from rugbot.train import use_packed_dropout
         use_packed_dropout(net)
     net.train()
     idx = torch.from_numpy(xtr.index[: cfg.batch_size])
@@ -82,7 +83,7 @@ def child(args) -> None:
     yb = torch.from_numpy(np.asarray(ytr[: cfg.batch_size], dtype=np.int64))
     w = torch.from_numpy(class_weights(ytr))
     torch.manual_seed(0)
-    logits = _forward_fn(net, cfg.precision, "cpu")(xb)
+    logits = forward_fn(net, cfg.precision, "cpu")(xb)
     loss = (w[yb] * torch.nn.functional.cross_entropy(logits.float(), yb, reduction="none")).mean()
     loss.backward()
     grad = torch.cat([q.grad.flatten() for q in net.parameters() if q.grad is not None]).numpy()

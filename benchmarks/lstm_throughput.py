@@ -28,7 +28,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from train_throughput import arguments, data, per_core, timed_fit  # noqa: E402
 
-from rugbot.train import cpu_has_bf16, resolve_precision  # noqa: E402
+from rugbot.engine.config import cpu_has_bf16, resolve_precision  # noqa: E402
 
 
 def main(argv=None):

@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from rugbot import data, params as params_mod, runs  # noqa: E402
-from rugbot.train import resolve_device, resolve_precision  # noqa: E402
+from rugbot.engine.config import resolve  # noqa: E402
 
 
 def faithful(p: params_mod.Params) -> params_mod.Params:
@@ -40,7 +40,7 @@ def faithful(p: params_mod.Params) -> params_mod.Params:
 
 def tag(q: params_mod.Params) -> str:
     t = q.train
-    prec = resolve_precision(t.precision, resolve_device(t.device))     # what auto is on this machine
+    prec = resolve(t, "transformer").precision     # what auto is on this machine
     return "+".join([prec] + (["centre"] if t.center_token_only else [])
                     + ([t.dropout_masks] if t.dropout_masks != "torch" else [])
                     + ([f"{t.attention}-attention" if t.attention == "fused" else t.attention] if t.attention != "sdpa" else []))

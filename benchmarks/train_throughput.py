@@ -51,7 +51,9 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from rugbot import metrics, toy  # noqa: E402
 from rugbot.models.lstm import LSTMNet  # noqa: E402
 from rugbot.models.transformer import TransformerNet, sinusoidal  # noqa: E402
-from rugbot.train import TrainConfig, class_weights, cpu_has_bf16, fit, predict_logits, resolve_precision  # noqa: E402
+from rugbot.engine.config import cpu_has_bf16, resolve, resolve_precision  # noqa: E402
+from rugbot.params import TrainParams  # noqa: E402
+from rugbot.train import class_weights, fit, predict_logits  # noqa: E402
 from rugbot.windows import from_frame_table  # noqa: E402
 
 
@@ -90,18 +92,18 @@ def train_reference(xw: np.ndarray, y: np.ndarray, epochs: int, batch: int, seed
     return epochs * len(y) / (time.perf_counter() - t0)
 
 
-def _net_cfg(opt, batch, epochs, threads):
+def _net_cfg(opt, batch, epochs):
     """The network and engine configuration of one option: (precision, centre, dropout masks,
     attention) for the Transformer, ("lstm", precision, lstm kernel) for the LSTM
-    (benchmarks/lstm_throughput.py)."""
+    (benchmarks/lstm_throughput.py); the engine config resolved as a run's is."""
     if opt[0] == "lstm":
         _, prec, kernel = opt
-        return LSTMNet(13, kernel=kernel), TrainConfig(batch_size=batch, epochs=epochs, precision=prec,
-                                                       lstm_kernel=kernel, threads=threads)
+        cfg = resolve(TrainParams(batch_size=batch, epochs=epochs, precision=prec, lstm_kernel=kernel, device="cpu"), "lstm")
+        return LSTMNet(13, kernel=cfg.lstm_kernel), cfg
     prec, center, masks, att = opt
-    net = TransformerNet(13, 11, center_token_only=center, attention=att)
-    return net, TrainConfig(batch_size=batch, epochs=epochs, precision=prec, dropout_masks=masks, attention=att,
-                            threads=threads)
+    cfg = resolve(TrainParams(batch_size=batch, epochs=epochs, precision=prec, dropout_masks=masks, attention=att,
+                              device="cpu"), "transformer")
+    return TransformerNet(13, 11, center_token_only=center, attention=cfg.attention), cfg
 
 
 def _one_run(job):
@@ -110,11 +112,11 @@ def _one_run(job):
     xtr, ytr, xte, yte, opt, seed, epochs, batch, barrier = job
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    net, cfg = _net_cfg(opt, batch, epochs, 1)
+    net, cfg = _net_cfg(opt, batch, epochs)
     fit(net, xtr.subset(np.arange(min(len(ytr), 2 * batch))), ytr[: 2 * batch],
         dataclasses.replace(cfg, epochs=1), seed=seed, progress=False)   # warm the kernels
     torch.manual_seed(seed)
-    net, cfg = _net_cfg(opt, batch, epochs, 1)
+    net, cfg = _net_cfg(opt, batch, epochs)
     barrier.wait()
     t0 = time.time()
     fit(net, xtr, ytr, cfg, seed=seed, progress=False)
@@ -142,7 +144,7 @@ def timed_fit(r: dict, opt, seed: int, args, xtr, ytr, xte, yte) -> None:
     """Train one option at one seed with --threads; append its windows/s (wall), windows per
     process-CPU-second and test macro-F1 to ``r``."""
     torch.manual_seed(seed)
-    net, cfg = _net_cfg(opt, args.batch, args.epochs, args.threads)
+    net, cfg = _net_cfg(opt, args.batch, args.epochs)
     c0 = time.process_time()
     h = fit(net, xtr, ytr, cfg, seed=seed, progress=False)
     r["cpu"].append(args.epochs * len(ytr) / (time.process_time() - c0))

@@ -15,7 +15,7 @@ import hashlib
 import json
 from pathlib import Path
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
@@ -218,6 +218,16 @@ class WindowParams(_Section):
         return v
 
 
+# The training engine's options: each list of names is read from its type, never typed again.
+Precision = Literal["fp32", "bf16", "bf16_master", "auto"]
+DropoutMasks = Literal["torch", "packed", "fused"]
+Attention = Literal["sdpa", "matmul", "fused"]
+LstmKernel = Literal["torch", "fused"]
+Device = Literal["auto", "cpu", "cuda"]
+Weights = Literal["last", "best_val", "swa", "ema"]
+ATTENTIONS, LSTM_KERNELS, DEVICES, WEIGHTS = (get_args(t) for t in (Attention, LstmKernel, Device, Weights))
+
+
 class TrainParams(_Section):
     """Neural training (paper §2.4): Adam 1e-3, batch 512, 12 epochs, weighted cross-entropy."""
 
@@ -235,32 +245,32 @@ class TrainParams(_Section):
         if dup:
             raise ValueError(f"seed(s) {dup} listed twice (each seed is one run)")
         return v
-    precision: Literal["fp32", "bf16", "bf16_master", "auto"] = Field(
+    precision: Precision = Field(
         "fp32", description="fp32 is the paper's; bf16 = per-op autocast; bf16_master = bf16 compute from fp32 master "
                             "weights cast once a step; auto = bf16_master where the CPU has native bf16 "
                             "(avx512_bf16/AMX), else fp32, and bf16 autocast on CUDA (named speed options, "
-                            "rugbot/train.py)")
+                            "rugbot/engine/)")
     center_token_only: bool = Field(False, description="Transformer: compute only the centre token in the last layer")
-    dropout_masks: Literal["torch", "packed", "fused"] = Field(
+    dropout_masks: DropoutMasks = Field(
         "torch", description="Transformer dropout masks: torch's Bernoulli; the same Bernoulli(1-p) from packed random "
                              "bits; or fused: drawn, applied and recomputed in one C pass (needs a C compiler)")
-    attention: Literal["sdpa", "matmul", "fused"] = Field(
+    attention: Attention = Field(
         "sdpa", description="Transformer attention: F.scaled_dot_product_attention; two batched matmuls with the "
                             "softmax over keys in a key-major layout (faster for T = 11 on CPU; the same function); "
                             "or fused: the whole core (scores, softmax, dropout, values) in one C pass a direction, "
                             "read from and written to the projections' layouts (the same function; its dropout draws "
                             "like dropout_masks: fused; needs a C compiler, windows of at most 64 frames, "
                             "d_model / heads at most 128)")
-    lstm_kernel: Literal["torch", "fused"] = Field(
+    lstm_kernel: LstmKernel = Field(
         "torch", description="LSTM: torch's nn.LSTM (oneDNN on the CPU), or fused: each layer's input and weight-"
                              "gradient products as one matmul over all frames and the cells in C (the same function; "
                              "needs a C compiler)")
-    device: Literal["auto", "cpu", "cuda"] = Field(
+    device: Device = Field(
         "auto", description="auto = CUDA when torch sees a GPU, else the CPU; on CUDA the CPU-only options are left out")
-    weights: Literal["last", "best_val", "swa", "ema"] = Field(
+    weights: Weights = Field(
         "last", description="which weights a run keeps: the last epoch's (the paper's), the epoch with the best "
                             "validation macro-F1, the mean of the last swa_epochs epochs' weights, or an exponential "
-                            "moving average over ema_epochs epochs (named stabilising options, rugbot/train.py)")
+                            "moving average over ema_epochs epochs (named stabilising options, rugbot/engine/averaging.py)")
     swa_epochs: int = Field(4, ge=1, le=10_000, description="weights=swa: average the weights at the end of the last N "
                                                             "epochs (all epochs when there are fewer)")
     ema_epochs: float = Field(1.0, gt=0, le=10_000, description="weights=ema: the moving average's horizon in epochs "
@@ -332,6 +342,7 @@ class ModelParams(_Section):
 
 
 MODELS = ("logreg_frame", "logreg_window", "lstm", "conv1d", "transformer")
+NEURAL_MODELS = ("lstm", "conv1d", "transformer")   # trained by rugbot.train
 REGIMES = ("mixed", "real_only", "synthetic_only")
 
 
@@ -507,10 +518,6 @@ class Params(_Section):
         copied file or any override gets a name of its own, so no two different runs share a folder.
         """
         return self.profile if self._builtin and not self._overrides else f"{self.profile}-{self.hash()[:8]}"
-
-    def section_hash(self, *names: str) -> str:
-        """Stable hash of just the named sections: caches key on exactly what they depend on."""
-        return stable_hash({n: getattr(self, n).model_dump(mode="json") for n in names})
 
 
 def stable_hash(obj, n: int = 16) -> str:

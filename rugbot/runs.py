@@ -26,7 +26,8 @@ import platform
 import time
 import weakref
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+import copy
+from dataclasses import asdict, dataclass, field, fields
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -34,11 +35,13 @@ import numpy as np
 import pandas as pd
 
 from rugbot import metrics, models
+from rugbot.engine.config import EngineConfig, resolve
 from rugbot.progress import headless, note
 from rugbot.cache import atomic_path, cache_dir, quarantine
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
-from rugbot.params import MODELS, REGIMES, Params, TrainParams, stable_hash
+from rugbot.params import MODELS, REGIMES, Params, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
+from rugbot.train import set_threads
 from rugbot.windows import from_frame_table
 
 STORE_VERSION = 3   # bump when the meaning of a stored result changes (2: checked .npz, no pickle;
@@ -120,11 +123,14 @@ def data_hash(df: pd.DataFrame, regime: str) -> str:
 # ------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RunSpec:
-    """Everything a run's result depends on. ``key`` is its stable hash."""
+    """Everything a run's result depends on. ``key`` is its stable hash.
+
+    ``train`` is the network's resolved engine config (None for logistic regression): the one the
+    run trains with, and, through :meth:`EngineConfig.key`, the one its key hashes."""
 
     model: str
     hyper: dict
-    train: dict
+    train: EngineConfig | None
     regime: str
     ablation: str
     seed: int
@@ -141,9 +147,15 @@ class RunSpec:
             raise ValueError(f"unknown regime {self.regime!r} (allowed: {', '.join(REGIMES)})")
         ablation_mask(self.ablation)   # validates the name
 
+    def as_dict(self) -> dict:
+        """The spec as JSON-friendly values (what the key hashes and a stored result keeps)."""
+        d = {f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self)}
+        d["train"] = self.train.key() if self.train is not None else {}
+        return d
+
     @property
     def key(self) -> str:
-        return stable_hash(asdict(self))
+        return stable_hash(self.as_dict())
 
     def label(self) -> str:
         return f"{self.model}/{self.regime}/{self.ablation}/seed{self.seed}"
@@ -154,7 +166,7 @@ def make_spec(params: Params, frame_table: pd.DataFrame, model: str, regime: str
     """The spec of one run, reading from ``params`` only the values this model depends on."""
     seed = params.train.seeds[0] if seed is None else seed
     return RunSpec(
-        model=model, hyper=models.hyper_params(model, params), train=models.train_params(model, params),
+        model=model, hyper=models.hyper_params(model, params), train=resolve(params.train, model),
         regime=regime, ablation=ablation, seed=int(seed),
         width=1 if model == "logreg_frame" else params.windows.width,   # per-frame LogReg reads the centre only
         max_train_windows=params.train.max_train_windows, subsample_seed=params.seed,
@@ -191,10 +203,12 @@ class RunResult:
         """95% bootstrap interval of test macro-F1 over test clips."""
         return metrics.bootstrap_ci(self.y_true, self.y_pred, self.clips, n_boot, seed)
 
-    def model(self):
-        """The trained model, rebuilt from the stored weights."""
+    def model(self, eval_batch_size: int | None = None):
+        """The trained model, rebuilt from the stored weights (evaluating ``eval_batch_size`` windows
+        a pass: ``params.train.eval_batch_size``; the default when None)."""
         s = self.spec
-        m = models.build(s["model"], s["hyper"], s["train"], seed=s["seed"], progress=False)
+        train = EngineConfig.from_key(s["train"], eval_batch_size) if s["model"] in models.NEURAL else None
+        m = models.build(s["model"], s["hyper"], train, seed=s["seed"], progress=False)
         return m.load_state_bytes(self.state, len(FEATURE_NAMES))
 
 
@@ -300,15 +314,17 @@ def datasets(spec: RunSpec, frame_table: pd.DataFrame, name: str = "frame table"
 
 
 def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads: int | None = None,
-        eval_batch_size: int = TrainParams().eval_batch_size, name: str = "frame table") -> RunResult:
-    """The result of ``spec``: from the store when cached, else trained, evaluated and stored."""
+        name: str = "frame table") -> RunResult:
+    """The result of ``spec``: from the store when cached, else trained (with ``threads`` torch
+    threads; None = all cores), evaluated and stored."""
     cached = load(spec)
     if cached is not None:
         return cached
     (xtr, ytr, _), (xva, yva, _), (xte, yte, cte) = datasets(spec, frame_table, name)
     t0 = time.perf_counter()
-    m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress,
-                     threads=threads, eval_batch_size=eval_batch_size)
+    if spec.model in models.NEURAL:
+        set_threads(threads)
+    m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress)
     if hasattr(m, "desc"):
         m.desc = spec.label()
     m.fit(xtr, ytr, val=(xva, yva), test=(xte, yte))   # neural runs record the test curve, for the report only
@@ -318,7 +334,7 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
     wall = time.perf_counter() - t0
     h = m.history
     hist = asdict(h) if h is not None else {"converged": getattr(m, "converged", None)}
-    result = RunResult(spec=asdict(spec), key=spec.key, train_windows=len(xtr),
+    result = RunResult(spec=spec.as_dict(), key=spec.key, train_windows=len(xtr),
                        test=metrics.evaluate(yte, pred), val=metrics.evaluate(yva, pva),
                        y_true=yte, y_pred=pred, proba=proba, clips=cte, state=m.state_bytes(),
                        history=hist, wall_s=wall, versions=_versions())
@@ -406,79 +422,3 @@ class _Done:
             else f"; all {self.n} in {el / 60:.1f} min"
         note(f"run {self.n}/{len(self.cost)} done: {r.spec['model']}/{r.spec['regime']}/{r.spec['ablation']}/"
              f"seed{r.spec['seed']}: test macro-F1 {r.macro_f1:.3f}, trained in {r.wall_s:.0f} s{eta}")
-
-
-def summary(results: list[RunResult], n_boot: int = 1000) -> pd.DataFrame:
-    """One row per result: model, regime, ablation, seed, train windows, test / val macro-F1, CI, wall."""
-    rows = []
-    for r in results:
-        lo, hi = r.ci(n_boot)
-        s = r.spec
-        rows.append({"model": s["model"], "regime": s["regime"], "ablation": s["ablation"], "seed": s["seed"],
-                     "train_windows": r.train_windows, "test_f1": r.macro_f1, "ci_low": lo, "ci_high": hi,
-                     "val_f1": r.val_macro_f1, "wall_s": r.wall_s, "cached": r.cached, "key": r.key})
-    return pd.DataFrame(rows)
-
-
-def input_shape(model: str, width: int = 11, n_features: int = len(FEATURE_NAMES)) -> str:
-    """Table 2's "Input" column: 13-d, 143-d or [11,13]."""
-    if model == "logreg_frame":
-        return f"{n_features}-d"
-    if model == "logreg_window":
-        return f"{width * n_features}-d"
-    return f"[{width},{n_features}]"
-
-
-VISION_ROWS = ("SigLIP + Linear", "SigLIP + MLP", "Fusion (SigLIP+kin)", "SmolVLM zero-shot")
-
-
-def table2_kinematic(results: dict, sim_only: RunResult | None = None, n_boot: int = 1000) -> pd.DataFrame:
-    """Table 2 (paper §4.1): the kinematic rows (mixed training, real test), the paper's value beside
-    ours; the vision rows' place is kept (they are filled by the vision section); the sim-only
-    Transformer (Group E) when given. ``results`` maps ``(model,)`` to its mixed-regime result."""
-    from rugbot import paper
-
-    rows = []
-
-    def row(group, label, model, r):
-        lo, hi = r.ci(n_boot) if n_boot else (float("nan"), float("nan"))
-        rows.append({"Group": group, "Model": label, "Input": input_shape(model, r.spec["width"] if model != "logreg_frame" else 11),
-                     "Train windows": r.train_windows, "Test macro-F1": r.macro_f1,
-                     "95% CI": f"{lo:.3f}–{hi:.3f}" if n_boot else "", "Val macro-F1": r.val_macro_f1,
-                     "Paper F1": paper.TABLE2[model if group != "Sim-to-real (Group E)" else "transformer_sim_only"]})
-
-    for (m,), r in results.items():
-        row("Kinematic (Group A)", models.label(m, r.spec["width"]), m, r)
-    for label in VISION_ROWS:
-        key = {"SigLIP + Linear": "siglip_linear", "SigLIP + MLP": "siglip_mlp", "Fusion (SigLIP+kin)": "fusion",
-               "SmolVLM zero-shot": "smolvlm"}[label]
-        rows.append({"Group": "Vision (Group C)", "Model": label, "Input": "", "Train windows": None,
-                     "Test macro-F1": float("nan"), "95% CI": "see the vision section (not run here)",
-                     "Val macro-F1": float("nan"), "Paper F1": paper.TABLE2[key]})
-    if sim_only is not None:
-        row("Sim-to-real (Group E)", "Transformer (sim-only)", "transformer", sim_only)
-    t = pd.DataFrame(rows)
-    t["Train windows"] = pd.Series([None if v is None or v != v else int(v) for v in t["Train windows"]], dtype=object)
-    return t
-
-
-def plot_curves(results: dict):
-    """Training loss and validation macro-F1 per epoch of every neural run in ``results``."""
-    import matplotlib.pyplot as plt
-
-    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 3.6))
-    for key, r in results.items():
-        h = r.history
-        if not h.get("loss"):
-            continue                                   # logistic regression: no epochs
-        name = models.label(r.spec["model"], r.spec["width"])
-        ep = np.arange(1, len(h["loss"]) + 1)
-        ax.plot(ep, h["loss"], marker="o", label=name)
-        bx.plot(ep[:len(h["val_f1"])], h["val_f1"], marker="o", label=f"{name} (test {r.macro_f1:.3f})")
-    ax.set(xlabel="epoch", ylabel="weighted cross-entropy (eq. 2)", title="training loss")
-    bx.set(xlabel="epoch", ylabel="macro-F1", title="validation macro-F1 (real val clips)", ylim=(0, 1))
-    for a in (ax, bx):
-        a.legend(fontsize=8)
-        a.xaxis.get_major_locator().set_params(integer=True)
-    fig.tight_layout()
-    return fig

@@ -8,7 +8,7 @@ Read from the run store only (nothing is trained here):
   much the score moves from one epoch to the next (is the last epoch a noisy point of a still-
   moving trajectory?);
 * :func:`weights_options` -- every ``train.weights`` option (last, best_val, swa, ema) at every
-  seed, from one training each (:class:`rugbot.train.Candidates` follows the trajectory from the
+  seed, from one training each (:class:`rugbot.engine.averaging.Candidates` follows the trajectory from the
   side); :func:`choose_on_validation` picks one on validation macro-F1 only;
 * :func:`weight_sensitivity` -- the trained model's test F1 when its weights are rounded to
   bf16 or jittered at bf16's relative precision: how far a rounding-sized difference, such as
@@ -24,7 +24,8 @@ import torch
 
 from rugbot import metrics
 from rugbot.runs import RunResult, datasets, RunSpec
-from rugbot.train import WEIGHTS, predict_logits
+from rugbot.params import WEIGHTS
+from rugbot.train import predict_logits
 
 OPTION_LABELS = {"last": "last epoch (paper)", "best_val": "best validation epoch",
                  "swa": "mean of the last epochs' weights (SWA)", "ema": "exponential moving average (EMA)"}

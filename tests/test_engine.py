@@ -11,13 +11,22 @@ from rugbot import metrics, models, runs, toy
 from rugbot.models.conv1d import Conv1DNet
 from rugbot.models.lstm import LSTMNet
 from rugbot.models.transformer import TransformerNet
-from rugbot.params import load
+from rugbot.params import TrainParams, load
 from rugbot import native
-from rugbot.models.transformer import _SplitHeads
-from rugbot.train import (FusedDropout, PackedDropout, TrainConfig, _forward_fn, _fused_args, _FusedDropoutAddFn,
-                          _FusedDropoutFn, _FusedReluDropoutFn, _PackedDropoutAddFn, _PackedDropoutFn,
-                          _PackedReluDropoutFn, dropout_add, engine_options, fit, fused_keep_mask, packed_keep_mask,
-                          relu_dropout, resolve_device, use_packed_dropout)
+from rugbot.engine import config
+from rugbot.engine.attention import _Bmm, _FusedAttention, _SplitHeads
+from rugbot.engine.config import resolve, resolve_device
+from rugbot.engine.dropout import (FusedDropout, PackedDropout, fused_args, _FusedDropoutAddFn, _FusedDropoutFn,
+                                   _FusedReluDropoutFn, _PackedDropoutAddFn, _PackedDropoutFn, _PackedReluDropoutFn,
+                                   dropout_add, fused_keep_mask, packed_keep_mask, relu_dropout, use_packed_dropout)
+from rugbot.engine.lstm import _FusedLSTMLayer
+from rugbot.engine.precision import forward_fn
+from rugbot.train import fit, predict_logits
+
+
+def engine(model: str = "transformer", cuda_available: bool = False, **train):
+    """The engine config ``model`` trains with for these ``params.train`` values (one resolution)."""
+    return resolve(TrainParams(**train), model, cuda_available=cuda_available)
 
 
 # ------------------------------------------------------------------------------------------
@@ -107,7 +116,7 @@ needs_cc = pytest.mark.skipif(not native.available(), reason=f"no C kernels here
 def _mask_of_next_call(x, p, seed=11):
     """The keep mask the next fused call on ``x`` applies after ``torch.manual_seed(seed)``."""
     torch.manual_seed(seed)
-    _, s, _, _ = _fused_args(x, p)
+    _, s, _, _ = fused_args(x, p)
     torch.manual_seed(seed)
     return fused_keep_mask(x.numel(), p, s).view(x.shape)
 
@@ -203,10 +212,10 @@ def test_fused_masks_fall_back_to_packed_without_a_compiler(monkeypatch, tmp_pat
     try:
         assert "no-such-cc" in native.why_unavailable()
         with pytest.warns(UserWarning, match="dropout_masks=fused.*using packed"):
-            opts = engine_options("bf16_master", "fused", "matmul", "cpu")
-        assert opts["dropout_masks"] == "packed"
+            cfg = engine(precision="bf16_master", dropout_masks="fused", attention="matmul")
+        assert cfg.dropout_masks == "packed"
         with pytest.warns(UserWarning, match="attention=fused.*using matmul"):
-            assert engine_options("fp32", "torch", "fused", "cpu")["attention"] == "matmul"
+            assert engine(attention="fused").attention == "matmul"
     finally:
         native.reset()
 
@@ -249,7 +258,6 @@ def test_a_kernel_that_does_not_compile_is_named(monkeypatch, tmp_path):
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
 def test_centre_query_bmm_has_autograd_s_gradients_bitwise(dtype):
     """_Bmm's outer-product gradients (inner dimension 1) are autograd's bmm gradients, bit for bit."""
-    from rugbot.models.transformer import _Bmm
     g = torch.Generator().manual_seed(0)
     for sa, sb in (((64, 11, 8), (64, 8, 1)), ((64, 1, 11), (64, 11, 8)), ((64, 11, 8), (64, 8, 11))):
         a0 = torch.randn(*sa, generator=g).to(dtype)
@@ -323,7 +331,6 @@ def _attention_reference(q, k, v, heads, keep, p):
 def test_fused_attention_applies_its_seeds_mask_and_has_its_gradient(shape, packed, p):
     """The kernel's output and its gradients in q, k, v are the float64 reference's with the dropout
     mask fused_keep_mask names for the call's seed (B, h, Tq, Tk), in either input layout."""
-    from rugbot.models.transformer import _FusedAttention
     B, T, h, dh = shape
     d = h * dh
     g = torch.Generator().manual_seed(1)
@@ -337,7 +344,7 @@ def test_fused_attention_applies_its_seeds_mask_and_has_its_gradient(shape, pack
     keep = torch.ones(B, h, Tq, T)
     if p > 0:
         torch.manual_seed(5)
-        seed = _fused_args(q, p)[1]
+        seed = fused_args(q, p)[1]
         keep = fused_keep_mask(B * h * Tq * T, p, seed).view(B, h, Tq, T).double()
     torch.manual_seed(5)
     out = _FusedAttention.apply(*inputs, h, p)
@@ -356,7 +363,6 @@ def test_fused_attention_applies_its_seeds_mask_and_has_its_gradient(shape, pack
 
 @needs_cc
 def test_fused_attention_in_bf16_is_its_fp32_function_within_bf16_precision():
-    from rugbot.models.transformer import _FusedAttention
     x = torch.randn(16, 11, 3 * 128).to(torch.bfloat16).requires_grad_()
     x32 = x.detach().float().requires_grad_()
     y, y32 = _FusedAttention.apply(x, None, 4, 0.0), _FusedAttention.apply(x32, None, 4, 0.0)
@@ -371,10 +377,9 @@ def test_fused_attention_refuses_what_it_cannot_compute():
     from rugbot.params import ParamsError
     with pytest.raises(ParamsError, match="train.attention: fused takes windows.width <= 64"):
         load("quick", overrides={"train.attention": "fused", "windows.width": 65})
-    with pytest.raises(ValueError, match="windows.width <= 64"):
-        TransformerNet(13, 65, attention="fused")
     if native.available():
-        from rugbot.models.transformer import _FusedAttention
+        with pytest.raises(ValueError, match="65 frames, head size 32: the kernel takes at most 64 frames"):
+            TransformerNet(13, 65, attention="fused")(torch.randn(2, 65, 13))    # a net built by hand: its kernel says
         with pytest.raises(ValueError, match="float32/bfloat16"):
             _FusedAttention.apply(torch.randn(2, 3, 12, dtype=torch.float64), None, 2, 0.0)
         with pytest.raises(ValueError, match="at most 64 frames"):
@@ -393,14 +398,14 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
     x = torch.randn(64, 11, 13)
     with torch.no_grad():
         ref = m(x)
-        low = _forward_fn(m, "bf16_master", "cpu")(x).float()
-        auto = _forward_fn(m, "bf16", "cpu")(x).float()
+        low = forward_fn(m, "bf16_master", "cpu")(x).float()
+        auto = forward_fn(m, "bf16", "cpu")(x).float()
     scale = ref.abs().max().item()
     assert (low - ref).abs().max().item() < 0.05 * scale      # bf16 has an 8-bit mantissa
     assert (low - auto).abs().max().item() < 0.05 * scale
     # gradients reach the fp32 master weights, and only them
     m.train()
-    _forward_fn(m, "bf16_master", "cpu")(x).float().sum().backward()
+    forward_fn(m, "bf16_master", "cpu")(x).float().sum().backward()
     for n, p in m.named_parameters():
         assert p.dtype == torch.float32 and p.grad is not None and p.grad.dtype == torch.float32, n
 
@@ -412,8 +417,7 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
                                              pytest.param("fused", "fused", marks=needs_cc)])
 def test_the_fast_path_learns_and_is_deterministic(problem, masks, attention):
     xtr, ytr, xte, yte = problem
-    cfg = TrainConfig(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks=masks,
-                      attention=attention, threads=1)
+    cfg = engine(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks=masks, attention=attention)
 
     def train(seed):
         torch.manual_seed(seed)
@@ -424,7 +428,6 @@ def test_the_fast_path_learns_and_is_deterministic(problem, masks, attention):
     (n0, h0), (n0b, h0b), (_, h1) = train(0), train(0), train(1)
     assert h0.loss == h0b.loss and h0.loss != h1.loss
     assert all(torch.equal(a, b) for a, b in zip(n0.parameters(), n0b.parameters()))
-    from rugbot.train import predict_logits
     assert metrics.macro_f1(yte, predict_logits(n0, xte).argmax(1)) > 0.6
 
 
@@ -443,48 +446,49 @@ def test_device_selection():
 
 
 def test_on_cuda_the_cpu_tricks_are_left_out():
-    assert engine_options("bf16_master", "packed", "matmul", "cuda", "fused") == {
-        "precision": "bf16", "dropout_masks": "torch", "attention": "sdpa", "lstm_kernel": "torch", "device": "cuda"}
-    assert engine_options("fp32", "packed", "matmul", "cuda")["precision"] == "fp32"
-    assert engine_options("bf16_master", "packed", "matmul", "cpu") == {
-        "precision": "bf16_master", "dropout_masks": "packed", "attention": "matmul", "lstm_kernel": "torch",
-        "device": "cpu"}
-    assert engine_options("bf16_master", "fused", "matmul", "cuda")["dropout_masks"] == "torch"
+    fast = dict(device="auto", precision="bf16_master", dropout_masks="packed", attention="matmul", lstm_kernel="fused")
+    t = engine("transformer", cuda_available=True, **fast)
+    assert (t.device, t.precision, t.dropout_masks, t.attention, t.lstm_kernel) == ("cuda", "bf16", "torch", "sdpa", None)
+    assert engine("lstm", cuda_available=True, **fast).lstm_kernel == "torch"
+    assert engine("transformer", cuda_available=True, **(fast | {"precision": "fp32"})).precision == "fp32"
+    t = engine("transformer", **fast)
+    assert (t.device, t.precision, t.dropout_masks, t.attention, t.lstm_kernel) == ("cpu", "bf16_master", "packed",
+                                                                                    "matmul", None)
+    assert engine("transformer", cuda_available=True, **(fast | {"dropout_masks": "fused"})).dropout_masks == "torch"
 
 
 def test_auto_precision_is_bf16_only_where_the_machine_computes_it(monkeypatch):
     """auto: bf16 master weights with native bf16, fp32 where the CPU would emulate bf16, CUDA
     autocast on a GPU; the run key holds what it resolved to."""
-    from rugbot import train
     p = load("quick", overrides={"train.precision": "auto", "train.device": "cpu"})
     keys = {}
     for native_bf16, want in ((True, "bf16_master"), (False, "fp32")):
-        monkeypatch.setattr(train, "cpu_has_bf16", lambda v=native_bf16: v)
-        assert engine_options("auto", "torch", "sdpa", "cpu")["precision"] == want
-        t = models.train_params("transformer", p)
-        assert t["precision"] == want
-        keys[want] = runs.stable_hash(t)
-        assert engine_options("auto", "torch", "sdpa", "cuda")["precision"] == "bf16"
-        assert engine_options("fp32", "torch", "sdpa", "cpu")["precision"] == "fp32"   # explicit stays
+        monkeypatch.setattr(config, "cpu_has_bf16", lambda v=native_bf16: v)
+        t = resolve(p.train, "transformer")
+        assert t.precision == want
+        keys[want] = runs.stable_hash(t.key())
+        assert engine(precision="auto", device="auto", cuda_available=True).precision == "bf16"
+        assert engine(precision="fp32").precision == "fp32"   # explicit stays
     assert keys["bf16_master"] != keys["fp32"]
 
 
 def test_the_report_says_what_auto_precision_was(monkeypatch):
-    from rugbot import reproduction, train
+    from rugbot import reproduction
     p = load("paper", overrides={"train.device": "cpu"})
     assert p.train.precision == "auto"                   # the paper profile's choice
     for native_bf16, want in ((True, "bf16_master"), (False, "fp32")):
-        monkeypatch.setattr(train, "cpu_has_bf16", lambda v=native_bf16: v)
+        monkeypatch.setattr(config, "cpu_has_bf16", lambda v=native_bf16: v)
         assert f"`train.precision: auto` (here {want})" in reproduction._training_line(p)
 
 
 def test_runs_are_keyed_by_the_device_and_the_options_a_model_uses():
     p = load("quick")
     df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)
-    t = models.train_params("transformer", p)
+    t = resolve(p.train, "transformer").key()
     assert t["device"] == resolve_device("auto") and {"dropout_masks", "attention"} <= set(t)
-    assert "dropout_masks" not in models.train_params("lstm", p)     # no dropout there: no split store
-    assert models.train_params("logreg_window", p) == {}
+    assert "dropout_masks" not in resolve(p.train, "lstm").key()     # no dropout there: no split store
+    assert resolve(p.train, "logreg_window") is None
+    assert runs.make_spec(p, df, "logreg_window").as_dict()["train"] == {}
     fast = p.model_copy(update={"train": p.train.model_copy(update={"dropout_masks": "packed"})})
     assert runs.make_spec(p, df, "transformer").key != runs.make_spec(fast, df, "transformer").key
     assert runs.make_spec(p, df, "lstm").key == runs.make_spec(fast, df, "lstm").key
@@ -493,7 +497,7 @@ def test_runs_are_keyed_by_the_device_and_the_options_a_model_uses():
         assert runs.make_spec(p, df, "lstm").key != runs.make_spec(lstm, df, "lstm").key
     assert runs.make_spec(p, df, "transformer").key == runs.make_spec(lstm, df, "transformer").key
     cuda = p.model_copy(update={"train": p.train.model_copy(update={"device": "cpu"})})
-    assert models.train_params("transformer", cuda)["device"] == "cpu"
+    assert resolve(cuda.train, "transformer").device == "cpu"
 
 
 # ------------------------------------------------------------------------------------------
@@ -531,7 +535,6 @@ def test_the_fused_lstm_computes_torchs_function_and_gradients(T, B, H, scale):
 def test_the_fused_lstm_cells_match_torchs_activations_over_their_range():
     """The C cell's exp-based sigmoid and tanh against torch's, from -100 to 100 (one layer, one
     frame: h = sigmoid(o) tanh(sigmoid(i) tanh(g)) with the forget gate unused), and NaN stays NaN."""
-    from rugbot.models.lstm import _FusedLSTMLayer
     H = 1000
     z = torch.linspace(-100, 100, 4 * H)[torch.randperm(4 * H, generator=torch.Generator().manual_seed(0))]
     x, b_ih, zero = torch.zeros(1, 1, 1), z, torch.zeros(4 * H)        # zero input: the gates are the bias
@@ -550,12 +553,12 @@ def test_the_fused_lstm_trains_like_torchs_and_their_weights_are_interchangeable
     """Same seed, same data: the two kernels end within fp32 rounding of each other (no dropout,
     so no draw differs), and the fused net's weights predict the same in torch's kernel."""
     xtr, ytr, xte, yte = problem
-    cfg = dict(batch_size=128, lr=3e-3, epochs=2, threads=1)
+    cfg = dict(batch_size=128, lr=3e-3, epochs=2)
     out = {}
     for kernel in ("torch", "fused"):
         torch.manual_seed(0)
         net = LSTMNet(13, hidden=32, kernel=kernel)
-        fit(net, xtr, ytr, TrainConfig(lstm_kernel=kernel, **cfg), seed=0, progress=False)
+        fit(net, xtr, ytr, engine("lstm", lstm_kernel=kernel, **cfg), seed=0, progress=False)
         out[kernel] = net
     xb = torch.from_numpy(xte.batch(np.arange(len(xte))))
     with torch.no_grad():
@@ -567,12 +570,11 @@ def test_the_fused_lstm_trains_like_torchs_and_their_weights_are_interchangeable
 
 
 def test_without_the_c_kernels_the_fused_lstm_is_torchs_with_a_warning(monkeypatch):
-    from rugbot import train
     monkeypatch.setattr(native, "available", lambda: False)
     monkeypatch.setattr(native, "why_unavailable", lambda: "no C compiler (test)")
-    monkeypatch.setattr(train, "_WARNED", set())
+    monkeypatch.setattr(config, "_WARNED", set())
     with pytest.warns(UserWarning, match="lstm_kernel=fused: no C compiler"):
-        assert engine_options("fp32", "torch", "sdpa", "cpu", "fused")["lstm_kernel"] == "torch"
+        assert engine("lstm", lstm_kernel="fused").lstm_kernel == "torch"
     with pytest.raises(ValueError, match="lstm kernel: 'cudnn' is not one of torch, fused"):
         LSTMNet(13, kernel="cudnn")
 
@@ -581,10 +583,9 @@ def test_without_the_c_kernels_the_fused_lstm_is_torchs_with_a_warning(monkeypat
 def test_the_fused_lstm_evaluates_without_keeping_its_states_and_gives_the_same_logits(monkeypatch):
     """Under no_grad / inference_mode the layer keeps two cell states instead of one a frame
     (the engine evaluates 8,192 windows at a time); the logits are the training forward's."""
-    from rugbot.models import lstm
     kept = []
-    real = lstm._FusedLSTMLayer.apply
-    monkeypatch.setattr(lstm._FusedLSTMLayer, "apply", lambda *args: kept.append(args[-1]) or real(*args))
+    real = _FusedLSTMLayer.apply
+    monkeypatch.setattr(_FusedLSTMLayer, "apply", lambda *args: kept.append(args[-1]) or real(*args))
     a, b = _lstm_pair(hidden=24)
     x = torch.randn(7, 11, 13)
     want = b(x).detach()
@@ -593,12 +594,63 @@ def test_the_fused_lstm_evaluates_without_keeping_its_states_and_gives_the_same_
         assert torch.equal(b(x), want)
     with torch.inference_mode():
         assert torch.equal(b(x), want)
-        assert torch.equal(_forward_fn(b, "bf16_master", "cpu")(x), _forward_fn(b, "bf16_master", "cpu")(x))
+        assert torch.equal(forward_fn(b, "bf16_master", "cpu")(x), forward_fn(b, "bf16_master", "cpu")(x))
     assert kept == [True, True] + [False] * 8      # two layers: trained once, then evaluated four times
 
 
 def test_the_paper_profile_trains_its_lstm_with_the_fused_kernel_and_quick_with_torchs():
     for profile, want in (("paper", "fused" if native.available() else "torch"), ("quick", "torch")):
         p = load(profile, overrides={"train.device": "cpu"})
-        clf = models.build("lstm", models.hyper_params("lstm", p), models.train_params("lstm", p))
+        clf = models.build("lstm", models.hyper_params("lstm", p), resolve(p.train, "lstm"))
         assert clf.build(13).kernel == want, profile
+
+
+# ------------------------------------------------------------------------------------------
+# One resolution: params.train -> EngineConfig -> the run's key, the model and fit
+# ------------------------------------------------------------------------------------------
+def test_run_keys_are_pinned():
+    """The keys of stored runs: computing a spec another way must not move them (these are the keys
+    the code before the engine config gave, for the same toy table)."""
+    df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)
+    p = load("quick", overrides={"train.device": "cpu"})
+    assert {m: runs.make_spec(p, df, m).key for m in ("logreg_frame", "logreg_window", "lstm", "conv1d", "transformer")} == {
+        "logreg_frame": "743d4b104fd832f3", "logreg_window": "dca44c775bbdec24", "lstm": "c5cfe547e1c6e35c",
+        "conv1d": "b1eb371a1aa335f1", "transformer": "5a4c9a0fefc86986"}
+    if native.available():              # the paper's speed options (without the C kernels they resolve otherwise)
+        p = load("paper", overrides={"train.device": "cpu", "train.precision": "fp32"})
+        assert runs.make_spec(p, df, "lstm").key == "c88c42b05a443aec"
+        assert runs.make_spec(p, df, "transformer").key == "ba441262967664de"
+
+
+def test_the_engine_config_a_run_is_keyed_by_is_the_one_fit_trains_with(tmp_out):
+    """The spec holds the resolved config; the model is built from it and fit records what it used."""
+    df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)
+    p = load("quick", overrides={"train.epochs": 1, "train.dropout_masks": "packed", "train.attention": "matmul",
+                                 "models.transformer.d_model": 16, "models.transformer.ff": 32})
+    spec = runs.make_spec(p, df, "transformer")
+    assert spec.train == resolve(p.train, "transformer") and spec.train.attention == "matmul"
+    r = runs.run(spec, df, progress=False, threads=1)
+    assert r.history["engine"] == r.spec["train"] == spec.train.key()
+    assert r.key == runs.stable_hash(r.spec)
+    net = r.model().module
+    assert {layer.attention for layer in net.layers} == {"matmul"}
+
+
+def test_eval_batch_size_reaches_evaluation(problem):
+    """``train.eval_batch_size`` goes from params to the spec, to fit's per-epoch scoring and to
+    predict (it changes no number, only how many windows a forward pass takes)."""
+    xtr, ytr, xte, yte = problem
+    df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)
+    p = load("quick", overrides={"train.eval_batch_size": 37, "train.epochs": 1})
+    spec = runs.make_spec(p, df, "conv1d")
+    assert spec.train.eval_batch_size == 37
+    assert spec.key == runs.make_spec(load("quick", overrides={"train.epochs": 1}), df, "conv1d").key
+    seen = []
+    net = Conv1DNet(13, channels=(8, 8))
+    net.register_forward_pre_hook(lambda m, args: None if m.training else seen.append(len(args[0])))
+    fit(net, xtr, ytr, spec.train, val=(xte, yte), progress=False)
+    assert seen and max(seen) == 37 and len(xte) > 37                 # each epoch's validation, 37 at a time
+    clf = models.build("conv1d", spec.hyper, spec.train, progress=False)
+    clf.module, seen[:] = net, []
+    clf.predict(xte)
+    assert max(seen) == 37 and sum(seen) == len(xte)

@@ -8,9 +8,16 @@ from sklearn.metrics import f1_score, precision_recall_fscore_support
 from rugbot import metrics, models
 from rugbot.models.transformer import EncoderLayer, TransformerNet
 from rugbot.params import MODELS, load
-from rugbot.train import TrainConfig, class_weights, fit
+from rugbot.engine.config import resolve
+from rugbot.params import TrainParams
+from rugbot.train import class_weights, fit
 
 FAST = {"batch_size": 128, "lr": 3e-3, "epochs": 3, "precision": "fp32"}
+
+
+def engine(model: str, **train):
+    """The engine config ``model`` trains with for these ``params.train`` values."""
+    return resolve(TrainParams(**train), model)
 
 
 @pytest.mark.parametrize("name", MODELS)
@@ -18,7 +25,7 @@ def test_each_model_learns_a_separable_problem(problem, name):
     xtr, ytr, xte, yte = problem
     p = load("quick")
     hyper = models.hyper_params(name, p) | ({"max_iter": 100} if name.startswith("logreg") else {})
-    m = models.build(name, hyper, FAST if name in models.NEURAL else None, seed=0, progress=False, threads=1)
+    m = models.build(name, hyper, engine(name, **FAST), seed=0, progress=False)
     m.fit(xtr, ytr)
     proba = m.predict_proba(xte)
     assert proba.shape == (len(xte), 7) and np.allclose(proba.sum(1), 1, atol=1e-5)
@@ -106,7 +113,7 @@ def test_training_is_deterministic_for_a_seed(problem):
     def train(seed):
         torch.manual_seed(seed)
         net = TransformerNet(13, 11, d_model=32, ff=64)
-        h = fit(net, sub, ytr[:600], TrainConfig(batch_size=100, epochs=2, threads=1), seed=seed, progress=False)
+        h = fit(net, sub, ytr[:600], engine("transformer", batch_size=100, epochs=2), seed=seed, progress=False)
         return h.loss, torch.cat([p.flatten() for p in net.parameters()])
 
     (l0, p0), (l0b, p0b), (l1, p1) = train(0), train(0), train(1)
@@ -119,6 +126,6 @@ def test_bf16_option_trains_too(problem):
     xtr, ytr, xte, yte = problem
     p = load("quick")
     m = models.build("transformer", models.hyper_params("transformer", p) | {"center_token_only": True},
-                     FAST | {"precision": "bf16"}, seed=0, progress=False, threads=1)
+                     engine("transformer", **(FAST | {"precision": "bf16"})), seed=0, progress=False)
     m.fit(xtr, ytr)
     assert metrics.macro_f1(yte, m.predict(xte)) > 0.6

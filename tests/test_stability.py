@@ -1,10 +1,19 @@
 """The stabilising weights options (train.weights) and the seed-aware verdict rule (issue 17)."""
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from rugbot.models.conv1d import Conv1DNet
-from rugbot.train import TrainConfig, fit
+from rugbot.engine.config import resolve
+from rugbot.params import TrainParams
+from rugbot.train import fit
+
+
+def engine(**train):
+    """The Conv1D's engine config for these ``params.train`` values."""
+    return resolve(TrainParams(**train), "conv1d")
 
 
 def _train(problem, epochs, weights="last", **kw):
@@ -13,7 +22,7 @@ def _train(problem, epochs, weights="last", **kw):
     xtr, ytr, xte, yte = problem
     torch.manual_seed(0)
     net = Conv1DNet(13, channels=(8, 8), kernel=3)
-    cfg = TrainConfig(batch_size=kw.pop("batch_size", 256), epochs=epochs, weights=weights, threads=1, **kw)
+    cfg = engine(batch_size=kw.pop("batch_size", 256), epochs=epochs, weights=weights, **kw)
     h = fit(net, xtr, ytr, cfg, seed=0, val=(xte, yte), test=(xte, yte), progress=False)
     return {k: v.clone() for k, v in net.state_dict().items()}, h
 
@@ -44,7 +53,7 @@ def test_scoring_the_options_each_epoch_leaves_the_training_as_it_was(problem):
     a = Conv1DNet(13, channels=(8, 8), kernel=3)
     torch.manual_seed(0)
     b = Conv1DNet(13, channels=(8, 8), kernel=3)
-    cfg = TrainConfig(batch_size=256, epochs=3, threads=1)
+    cfg = engine(batch_size=256, epochs=3)
     ha = fit(a, xtr, ytr, cfg, seed=0, progress=False)                                   # nothing scored
     hb = fit(b, xtr, ytr, cfg, seed=0, val=(xte, yte), test=(xte, yte), progress=False)  # every option scored
     assert ha.loss == hb.loss
@@ -86,14 +95,15 @@ def test_every_run_records_each_option_and_the_test_curve(problem):
 def test_best_val_without_validation_data_is_refused(problem):
     xtr, ytr, _, _ = problem
     with pytest.raises(ValueError, match="best_val needs validation"):
-        fit(Conv1DNet(13, channels=(8, 8), kernel=3), xtr, ytr, TrainConfig(epochs=1, weights="best_val", threads=1),
+        fit(Conv1DNet(13, channels=(8, 8), kernel=3), xtr, ytr, engine(epochs=1, weights="best_val"),
             progress=False)
     with pytest.raises(ValueError, match="train.weights"):
-        TrainConfig(weights="median")
+        dataclasses.replace(engine(), weights="median")
 
 
 def test_the_verdict_rule_on_made_up_numbers():
-    from rugbot.reproduction import NO, SOME_SEEDS, YES, _category, holds_over, seed_verdict, widened
+    from rugbot.reproduction import SOME_SEEDS, _category
+    from rugbot.tables.claims import NO, YES, holds_over, seed_verdict, widened
 
     # holds: inside the clip interval at every seed
     assert seed_verdict(0.88, [(0.85, 0.90), (0.86, 0.91), (0.80, 0.89)]) == YES

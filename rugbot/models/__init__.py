@@ -3,7 +3,8 @@
 
 ``build(name, hyper, train, seed)`` makes a model from the registry keyed by
 ``rugbot.params.MODELS``; :func:`hyper_params` picks from ``Params`` exactly the values a model
-depends on (the run store hashes those, so a change reruns only the runs it touches).
+depends on, and :func:`rugbot.engine.config.resolve` the training values a network depends on
+(the run store hashes both, so a change reruns only the runs it touches).
 """
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ from rugbot.models.conv1d import Conv1DClassifier, Conv1DNet
 from rugbot.models.logreg import LogRegClassifier
 from rugbot.models.lstm import LSTMClassifier, LSTMNet
 from rugbot.models.transformer import TransformerClassifier, TransformerNet
-from rugbot.params import MODELS, TrainParams
-from rugbot.train import TrainConfig, engine_options, resolve_device
+from rugbot.engine.config import EngineConfig
+from rugbot.params import MODELS, NEURAL_MODELS
 
 REGISTRY = {
     "logreg_frame": lambda h, **kw: LogRegClassifier(window=False, **h, **kw),
@@ -23,7 +24,7 @@ REGISTRY = {
 }
 assert tuple(REGISTRY) == MODELS
 
-NEURAL = ("lstm", "conv1d", "transformer")
+NEURAL = NEURAL_MODELS
 _LABELS = {"logreg_frame": "LogReg (per-frame)", "logreg_window": "LogReg (window-{W})", "lstm": "LSTM",
            "conv1d": "Conv1D", "transformer": "Transformer"}
 
@@ -48,30 +49,12 @@ def hyper_params(name: str, params) -> dict:
     raise KeyError(f"unknown model {name!r} (allowed: {', '.join(MODELS)})")
 
 
-def train_params(name: str, params) -> dict:
-    """The training values a model depends on (none for logistic regression)."""
-    if name not in NEURAL:
-        return {}
-    t = params.train
-    # the options this run really uses on the device it will run on (so a CUDA result never
-    # stands in for a CPU one, and an option with no effect on this model does not split the store)
-    opts = engine_options(t.precision, t.dropout_masks, t.attention, resolve_device(t.device), t.lstm_kernel)
-    out = {"batch_size": t.batch_size, "lr": t.lr, "epochs": t.epochs, "precision": opts["precision"],
-           "device": opts["device"],
-           # every neural run records what each weights option would give (rugbot/train.py: Candidates)
-           "weights": t.weights, "swa_epochs": t.swa_epochs, "ema_epochs": t.ema_epochs}
-    if name == "transformer":
-        out |= {"dropout_masks": opts["dropout_masks"], "attention": opts["attention"]}
-    if name == "lstm":
-        out |= {"lstm_kernel": opts["lstm_kernel"]}
-    return out
-
-
-def build(name: str, hyper: dict, train: dict | None = None, seed: int = 0, progress: bool = True,
-          threads: int | None = None, eval_batch_size: int = TrainParams().eval_batch_size):
+def build(name: str, hyper: dict, train: EngineConfig | None = None, seed: int = 0, progress: bool = True):
+    """The model ``name`` with its hyper-parameters and, for a network, its resolved engine config."""
     if name not in REGISTRY:
         raise KeyError(f"unknown model {name!r} (allowed: {', '.join(MODELS)})")
     if name in NEURAL:
-        cfg = TrainConfig(**(train or {}), threads=threads, eval_batch_size=eval_batch_size)
-        return REGISTRY[name](dict(hyper), train=cfg, seed=seed, progress=progress)
+        if train is None:
+            raise ValueError(f"{name}: a network needs its engine config (rugbot.engine.config.resolve)")
+        return REGISTRY[name](dict(hyper), train=train, seed=seed, progress=progress)
     return REGISTRY[name](dict(hyper), seed=seed, progress=progress)

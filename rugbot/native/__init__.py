@@ -6,15 +6,13 @@ with ``cc -O3 -march=native`` into one shared object in the cache (``RUGBOT_CACH
 keyed by a hash of the sources, the compiler's version and the CPU's flags, so a changed source
 or another machine gets its own build. The shared object is written under a temporary name and
 renamed into place (a killed build leaves nothing), and loaded with :mod:`ctypes`: no torch
-headers, no build tools beyond a C compiler, about a second to build.
+headers, no build tools beyond a C compiler.
 
-Why: ``dropout_masks="fused"`` (rugbot.train) draws, applies and (in backward) recomputes each
-dropout mask in one pass. Profile that motivated it (the paper profile's Transformer step, one
-thread, batch 512, Intel AMX host, profiled self time 68 ms): the packed-bit masks' ``random_``
-(4.8 ms), their integer passes (2.9 ms) and the ``mul`` / ``mul_`` / ``addcmul`` calls that apply
-and scale them (7.3 ms, a few other multiplies among them) were 22 % of the step.
-``lstm_kernel="fused"`` (rugbot.models.lstm) runs the LSTM's cells, one time step a call.
-``attention="fused"`` (rugbot.models.transformer) runs the attention core, one call a direction.
+Who calls them: ``dropout_masks="fused"`` (:mod:`rugbot.engine.dropout`) draws, applies and (in
+backward) recomputes each dropout mask in one pass; ``lstm_kernel="fused"``
+(:mod:`rugbot.engine.lstm`) runs the LSTM's cells, one time step a call; ``attention="fused"``
+(:mod:`rugbot.engine.attention`) runs the attention core, one call a direction. Why each exists and
+what it measured: ``docs/engine.md``.
 """
 from __future__ import annotations
 

@@ -17,9 +17,8 @@
  * batch row and head's keys (forward) and values (backward) are held transposed, padded with zeros
  * to a multiple of 8 keys, so a query's scores are dh multiply-adds of vectors across keys and never
  * a horizontal sum; rows are padded with zeros to a multiple of 8 of dh (a padded term adds 0 x 0,
- * so the padding changes no result). Written as scalar loops, gcc turned the 16 keys' scores into
- * 16 scalar registers (vfmadd231ss): 20 ms a forward call of the paper's shape, now ~3 ms. The paper's
- * shape (dh = 32, T <= 16) runs with its loop lengths known at compile time. One thread, as the engine.
+ * so the padding changes no result). Written as scalar loops, gcc kept the 16 keys' scores in 16
+ * scalar registers (vfmadd231ss), unvectorised. The paper's shape (dh = 32, T <= 16) runs with its loop lengths known at compile time. One thread, as the engine.
  */
 #include <stdint.h>
 #include <stdlib.h>

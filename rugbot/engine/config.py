@@ -1,0 +1,132 @@
+"""The engine's resolved configuration: :func:`resolve` is the one place where ``params.train``
+(pydantic, as the YAML says it) becomes what one neural run really does on this machine.
+
+Resolved means: ``device: auto`` is a device, ``precision: auto`` a precision, an option that needs
+the C kernels and cannot have them is its documented fallback (with one warning), on CUDA the
+CPU-only options are PyTorch's own, and an option a model does not use is ``None`` (so it neither
+splits the run store nor is read). The run spec stores the :class:`EngineConfig`; the model and
+:func:`rugbot.train.fit` read its attributes and never resolve again. Its :meth:`EngineConfig.key`
+is what the run's key hashes (everything but ``eval_batch_size``, which changes no number).
+
+Adding a speed option: a field of :class:`rugbot.params.TrainParams` (its default the paper's
+path), a field here and its line in :func:`resolve`, and the engine code that reads it.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, fields
+from functools import lru_cache
+
+from rugbot import native
+from rugbot.params import DEVICES, NEURAL_MODELS, WEIGHTS, TrainParams
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """What a neural run's engine does (paper §2.4 plus the named options), every value resolved."""
+
+    batch_size: int
+    lr: float
+    epochs: int
+    precision: str                    # fp32 | bf16 (autocast) | bf16_master -- never auto
+    device: str                       # cpu | cuda -- never auto
+    weights: str                      # which weights the run keeps (rugbot.engine.averaging)
+    swa_epochs: int
+    ema_epochs: float
+    dropout_masks: str | None = None  # Transformer only: torch | packed | fused
+    attention: str | None = None      # Transformer only: sdpa | matmul | fused
+    lstm_kernel: str | None = None    # LSTM only: torch | fused
+    eval_batch_size: int = TrainParams.model_fields["eval_batch_size"].default   # not in the key
+
+    def __post_init__(self):
+        if self.weights not in WEIGHTS:
+            raise ValueError(f"train.weights: {self.weights!r} is not one of {', '.join(WEIGHTS)}")
+
+    def key(self) -> dict:
+        """The values a run's result depends on (the run store hashes these): the options the model
+        does not use and ``eval_batch_size`` are left out."""
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if f.name != "eval_batch_size" and getattr(self, f.name) is not None}
+
+    @classmethod
+    def from_key(cls, key: dict, eval_batch_size: int | None = None) -> "EngineConfig":
+        """The config a stored run's key describes (``RunResult.spec["train"]``)."""
+        extra = {} if eval_batch_size is None else {"eval_batch_size": eval_batch_size}
+        return cls(**key, **extra)
+
+
+def resolve(train: TrainParams, model: str, cuda_available: bool | None = None) -> EngineConfig | None:
+    """``params.train`` as the engine of ``model`` runs it here; None for a model without one
+    (logistic regression)."""
+    if model not in NEURAL_MODELS:
+        return None
+    device = resolve_device(train.device, cuda_available)
+    precision = resolve_precision(train.precision, device)
+    masks = attention = lstm_kernel = None          # the options this model does not use stay None
+    if device == "cuda":                            # PyTorch's own paths are the fast ones there
+        precision = "fp32" if precision == "fp32" else "bf16"
+        masks, attention, lstm_kernel = "torch", "sdpa", "torch"
+    else:
+        if precision != "fp32" and not cpu_has_bf16():
+            _warn_once(f"train.precision={precision} on a CPU without avx512_bf16/AMX: bf16 is emulated and may be "
+                       "slower than fp32")
+        if model == "transformer":
+            masks = _native_or(train.dropout_masks, "dropout_masks", "packed", "the same distribution, a different draw")
+            attention = _native_or(train.attention, "attention", "matmul", "the same function, a different dropout draw")
+        if model == "lstm":
+            lstm_kernel = _native_or(train.lstm_kernel, "lstm_kernel", "torch", "the same function")
+    return EngineConfig(
+        batch_size=train.batch_size, lr=train.lr, epochs=train.epochs, precision=precision, device=device,
+        weights=train.weights, swa_epochs=train.swa_epochs, ema_epochs=train.ema_epochs,
+        dropout_masks=masks if model == "transformer" else None,
+        attention=attention if model == "transformer" else None,
+        lstm_kernel=lstm_kernel if model == "lstm" else None,
+        eval_batch_size=train.eval_batch_size)
+
+
+def _native_or(value: str, name: str, fallback: str, same: str) -> str:
+    """``value``, or ``fallback`` with one warning when it is ``fused`` and the C kernels cannot be built."""
+    if value == "fused" and not native.available():
+        _warn_once(f"train.{name}=fused: {native.why_unavailable()}; using {fallback} ({same})")
+        return fallback
+    return value
+
+
+@lru_cache(maxsize=1)
+def cpu_has_bf16() -> bool:
+    """True when the CPU has native bf16 arithmetic (avx512_bf16 or AMX), where bf16 pays."""
+    try:
+        flags = open("/proc/cpuinfo").read()
+    except OSError:
+        return False
+    return " avx512_bf16" in flags or " amx_bf16" in flags
+
+
+def resolve_device(device: str, cuda_available: bool | None = None) -> str:
+    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is refused."""
+    import torch
+    if device not in DEVICES:
+        raise ValueError(f"train.device: {device!r} is not one of {', '.join(DEVICES)}")
+    have = torch.cuda.is_available() if cuda_available is None else cuda_available
+    if device == "cuda" and not have:
+        raise ValueError("train.device: cuda, but torch sees no CUDA device (use auto or cpu)")
+    return ("cuda" if have else "cpu") if device == "auto" else device
+
+
+def resolve_precision(precision: str, device: str) -> str:
+    """``auto`` -> CUDA bf16 autocast on a GPU, ``bf16_master`` on a CPU with native bf16, else
+    ``fp32`` (where the CPU emulates bf16 it is slower than fp32: ``benchmarks/train_throughput.py``)."""
+    if precision != "auto":
+        return precision
+    if device == "cuda":
+        return "bf16"
+    return "bf16_master" if cpu_has_bf16() else "fp32"
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(msg: str) -> None:
+    if msg not in _WARNED:
+        _WARNED.add(msg)
+        warnings.warn(msg, stacklevel=3)
