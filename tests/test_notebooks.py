@@ -376,3 +376,37 @@ def test_a_section_kernels_workers_are_counted_in_its_cpu_seconds(tmp_out, tmp_p
     m = runner.run_paper("quick", progress=False, notebooks_dir=d)
     rec = m["notebooks"]["01_burn"]
     assert rec["cpu_seconds"] >= 3.0 and m["cpu_seconds"] >= rec["cpu_seconds"]
+
+
+def test_section_setup_and_figure_helper(tmp_out, capsys):
+    """report.section does a section notebook's setup and prints its one line; report.show writes
+    exactly what report.savefig writes, shows it and closes the figure."""
+    import matplotlib
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from rugbot import report
+    from rugbot.cache import out_dir, rel
+    sec = report.section("quick", {"windows.width": 7})
+    assert matplotlib.get_backend().lower() == "agg" and pd.get_option("display.precision") == 3
+    assert sec.p.windows.width == 7 and sec.out == out_dir(sec.p) and sec._frame_table is None   # loaded on first use only
+    assert capsys.readouterr().out == f"profile quick: output {rel(sec.out)}/\n"
+    report.section("quick", what=lambda s: f"W = {s.p.windows.width} frames")
+    assert capsys.readouterr().out.startswith("profile quick: W = 11 frames; output ")
+    report.section("quick", what=None).say("later")
+    assert capsys.readouterr().out.startswith("profile quick: later; output ")
+    sec.out.mkdir(parents=True, exist_ok=True)
+    plt.close("all")
+    figs = {}
+    for name in ("saved", "shown"):
+        figs[name], ax = plt.subplots()
+        ax.plot([0, 1], [1, 0])
+    report.savefig(figs["saved"], "saved", sec.out)
+    report.show(figs["shown"], "shown", sec.out)
+    assert plt.get_fignums() == [figs["saved"].number]          # shown and closed; savefig leaves it open
+    assert (sec.out / "saved.png").read_bytes() == (sec.out / "shown.png").read_bytes()
+    assert (sec.out / "shown.pdf").stat().st_size > 500
+    plt.close("all")
+    fig = plt.figure()
+    report.show(fig)                                   # no name: shown only, nothing written
+    assert fig.number not in plt.get_fignums() and not (sec.out / "None.png").exists()

@@ -178,7 +178,8 @@ def test_labels_follow_the_window_width(store, table):
     assert models.label("logreg_window", 7) == "LogReg (window-7)" and models.label("lstm", 7) == "LSTM"
     res = {(m,): runs.run(runs.make_spec(p, table, m), table, progress=False, threads=1)
            for m in ("logreg_frame", "logreg_window")}
-    t2 = runs.table2_kinematic(res, n_boot=0)
+    from rugbot.tables.table2 import table2_kinematic
+    t2 = table2_kinematic(res, n_boot=0)
     kin = t2[t2["Group"] == "Kinematic (Group A)"]
     assert list(kin["Model"]) == ["LogReg (per-frame)", "LogReg (window-7)"]
     assert list(kin["Input"]) == ["13-d", "91-d"]

@@ -317,8 +317,9 @@ def test_table2_rows_with_tiny_weights(clips, tiny_siglip, tiny_smolvlm, tmp_out
     assert (t["Split"] == "test").sum() == 4
     shown = vision.smolvlm_answers(_params(tiny_siglip, tiny_smolvlm), ft, cl, progress=False)
     pd.testing.assert_frame_equal(shown, vis.answers)
-    m = vision.merge_table2(pd.DataFrame(columns=["Group", "Model", "Input", "Train windows", "Test macro-F1",
-                                                  "Val macro-F1", "Paper F1"]), vis).set_index("Model")
+    from rugbot.tables.table2 import merge_table2
+    m = merge_table2(pd.DataFrame(columns=["Group", "Model", "Input", "Train windows", "Test macro-F1",
+                                           "Val macro-F1", "Paper F1"]), vis).set_index("Model")
     assert len(m) == 5 and m.loc["SmolVLM zero-shot", "Status"].startswith("run; val† (5-frame smoke test)")
     assert m.loc["SigLIP + MLP", "Val macro-F1"] == val.loc["SigLIP + MLP", "F1"]
 
@@ -389,9 +390,10 @@ def test_clips_in_any_shape_and_bad_clip_records(clips):
 
 
 def test_merge_into_the_kinematic_table2(clips, tmp_path, tmp_out):
-    """The vision rows replace the placeholders runs.table2_kinematic keeps; HOG goes after them."""
+    """The vision rows replace the placeholders table2_kinematic keeps; HOG goes after them."""
     from rugbot import vision
-    from rugbot.runs import VISION_ROWS
+    from rugbot.paper import VISION_ROWS
+    from rugbot.tables.table2 import merge_table2
 
     ft, cl = clips
     vis = vision.run(_params(tmp_path / "none", tmp_path / "none2"), ft, cl, progress=False)
@@ -400,7 +402,7 @@ def test_merge_into_the_kinematic_table2(clips, tmp_path, tmp_out):
                        + [["Vision (Group C)", m, "", None, np.nan, "see the vision section (not run here)", np.nan, 0.5]
                           for m in VISION_ROWS]
                        + [["Sim-to-real (Group E)", "Transformer (sim-only)", "[11,13]", 900, 0.1, "", 0.1, 0.112]], columns=cols)
-    m = vision.merge_table2(kin, vis)
+    m = merge_table2(kin, vis)
     assert list(m.columns) == cols + ["Status"]
     assert list(m["Model"]) == ["Transformer", *VISION_ROWS, "HOG + Linear (offline appearance)", "Transformer (sim-only)"]
     assert m.loc[0, "Status"] == "run" and m.loc[0, "Test macro-F1"] == 0.8

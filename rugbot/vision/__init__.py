@@ -8,5 +8,5 @@ Entry points for notebook 04::
     rugbot.vision.table2_rows(params, frame_table, clips)  # just the rows
     rugbot.vision.smolvlm_answers(params, frame_table, clips)
 """
-from rugbot.vision.table import COLUMNS, VisionResults, answer_table, merge_table2, run, smolvlm_answers, table2_rows  # noqa: F401
+from rugbot.vision.table import COLUMNS, VisionResults, answer_table, run, smolvlm_answers, table2_rows  # noqa: F401
 from rugbot.vision.weights import WeightsError, WeightsMissing  # noqa: F401

@@ -16,6 +16,7 @@ HOG + Linear (offline)        HOG        probe frames of train clips            
 A row whose weights directory is absent is ``not run (weights not present: <dir>)``; one whose
 directory holds the wrong model or a broken file is ``not run (<one-line reason>)``. The HOG
 row needs no download and always runs, so the table always has a vision row measured here.
+:func:`rugbot.tables.table2.merge_table2` puts these rows into Table 2.
 """
 from __future__ import annotations
 
@@ -31,7 +32,8 @@ from rugbot.vision import appearance, frames as F, heads as H, siglip, smolvlm
 from rugbot.vision.weights import HUB_REPOS, WeightsError, WeightsMissing, locate
 
 COLUMNS = ("Group", "Model", "Input", "Train windows", "F1", "Split", "Paper F1", "Status")
-GROUP = "Vision (Group C)"
+GROUP = paper.TABLE2_GROUPS["vision"]
+LABEL = {key: label for label, key in paper.VISION_ROWS.items()}   # the paper's four rows, by their key in paper.TABLE2
 
 
 @dataclass
@@ -128,16 +130,15 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
         notes.append(f"SigLIP ({shown(sig_dir)}): {emb.X.shape[1]}-d embeddings, {'loaded from the cache' if emb.cached else 'computed'}; "
                      f"{emb.report.line()}.")
         d = emb.X.shape[1]
-        rows += _eval_rows("SigLIP + Linear", f"{d}-d", "linear", vp, seed, emb.X, emb.ok, fr, probe, "siglip_linear", **boot)
-        rows += _eval_rows("SigLIP + MLP", f"{d}-d", "mlp", vp, seed, emb.X, emb.ok, fr, probe, "siglip_mlp", **boot)
+        rows += _eval_rows(LABEL["siglip_linear"], f"{d}-d", "linear", vp, seed, emb.X, emb.ok, fr, probe, "siglip_linear", **boot)
+        rows += _eval_rows(LABEL["siglip_mlp"], f"{d}-d", "mlp", vp, seed, emb.X, emb.ok, fr, probe, "siglip_mlp", **boot)
         Xf = H.fuse(emb.X, F.kinematics(fr))
-        rows += _eval_rows("Fusion (SigLIP+kin)", f"{Xf.shape[1]}-d", "fusion", vp, seed, Xf, emb.ok, fr, fusion, "fusion", **boot)
+        rows += _eval_rows(LABEL["fusion"], f"{Xf.shape[1]}-d", "fusion", vp, seed, Xf, emb.ok, fr, fusion, "fusion", **boot)
     except (WeightsMissing, WeightsError) as e:
         status = _not_run(e)
         notes.append(f"SigLIP rows not run: {_rel(e)}. See the README (vision weights) for how to place them.")
-        for model, inp, key in (("SigLIP + Linear", "768-d", "siglip_linear"), ("SigLIP + MLP", "768-d", "siglip_mlp"),
-                                ("Fusion (SigLIP+kin)", "781-d", "fusion")):
-            rows.append(_row(model, inp, None, np.nan, "val*", paper.TABLE2[key], status))
+        for key, inp in (("siglip_linear", "768-d"), ("siglip_mlp", "768-d"), ("fusion", "781-d")):
+            rows.append(_row(LABEL[key], inp, None, np.nan, "val*", paper.TABLE2[key], status))
 
     # SmolVLM zero-shot smoke test
     smoke_marker = f"val† ({vp.smolvlm_frames}-frame smoke test)" if vp.smolvlm_split == "val" else \
@@ -154,10 +155,10 @@ def run(params: Params, frame_table: pd.DataFrame, clips, progress: bool = True)
         unparsed = int((dec["pred"] < 0).sum())
         notes.append(f"SmolVLM ({shown(vlm_dir)}): {len(dec)} frames answered, {unparsed} answer(s) unparseable "
                      f"(counted wrong); {rep.line()}.")
-        rows.append(_row("SmolVLM zero-shot", "RGB", None, f1, smoke_marker, paper.TABLE2["smolvlm"], "run"))
+        rows.append(_row(LABEL["smolvlm"], "RGB", None, f1, smoke_marker, paper.TABLE2["smolvlm"], "run"))
     except (WeightsMissing, WeightsError) as e:
         notes.append(f"SmolVLM row not run: {_rel(e)}. See the README (vision weights) for how to place them.")
-        rows.append(_row("SmolVLM zero-shot", "RGB", None, np.nan, smoke_marker, paper.TABLE2["smolvlm"], _not_run(e)))
+        rows.append(_row(LABEL["smolvlm"], "RGB", None, np.nan, smoke_marker, paper.TABLE2["smolvlm"], _not_run(e)))
 
     # Offline appearance baseline (always runs)
     hog = appearance.hog_features(fr, size=vp.hog_size, progress=progress)
@@ -200,54 +201,3 @@ def smolvlm_answers(params: Params, frame_table: pd.DataFrame, clips, progress: 
     except (WeightsMissing, WeightsError):   # run() says which and why
         return None
     return answer_table(smoke, ans)
-
-
-def merge_table2(table2: pd.DataFrame, vis: "VisionResults | pd.DataFrame") -> pd.DataFrame:
-    """Fill the vision rows of the kinematic Table 2 (:func:`rugbot.runs.table2_kinematic`) with ours.
-
-    The kinematic table has one row per model with ``Test macro-F1``, ``95% CI`` and
-    ``Val macro-F1`` columns and keeps a placeholder row for each of the paper's four vision rows.
-    Each placeholder gets our Input, train-frame count, validation macro-F1 (the paper's ``*``
-    metric; SmolVLM: its smoke-test macro-F1), test macro-F1 and its 95% interval over test clips
-    (``train.bootstrap`` resamples, as the kinematic rows); the HOG row (not in the paper) is
-    inserted after them. A ``Status`` column is added: "run" for the kinematic rows, ours for the
-    vision rows (e.g. ``not run (weights not present: weights/siglip-base-patch16-224)``).
-    """
-    vt = vis.table if isinstance(vis, VisionResults) else vis
-    cis = vis.ci if isinstance(vis, VisionResults) else {}
-    out = table2.copy()
-    if "Status" not in out.columns:
-        out["Status"] = "run"
-    val = {m: r for m, r in zip(vt["Model"], vt.to_dict("records")) if r["Split"] != "test"}
-    test = {m: r for m, r in zip(vt["Model"], vt.to_dict("records")) if r["Split"] == "test"}
-
-    def filled(model: str, base: dict) -> dict:
-        r = dict(base)
-        v = val[model]
-        t = test.get(model)
-        r.update({"Group": GROUP, "Model": model, "Input": v["Input"], "Train windows": v["Train windows"],
-                  "Val macro-F1": v["F1"], "Test macro-F1": t["F1"] if t is not None else np.nan,
-                  "Paper F1": v["Paper F1"], "Status": v["Status"]})
-        if "95% CI" in r:
-            lo_hi = cis.get(model)
-            r["95% CI"] = (f"{lo_hi[0]:.3f}–{lo_hi[1]:.3f}" if lo_hi is not None and np.isfinite(lo_hi).all() else "") \
-                if v["Status"].startswith("run") else "not run"
-        if model == "SmolVLM zero-shot" and v["Status"].startswith("run"):
-            r["Status"] = f"run; {v['Split']}"
-        return r
-
-    rows, last_vision = [], None
-    for r in out.to_dict("records"):
-        if r.get("Group") == GROUP and r["Model"] in val:
-            rows.append(filled(r["Model"], r))
-            last_vision = len(rows)
-        else:
-            rows.append(r)
-    extra = [m for m in val if m not in {r["Model"] for r in rows}]
-    template = {c: (np.nan if c.endswith("F1") else "") for c in out.columns}
-    new = [filled(m, template) for m in extra]
-    at = last_vision if last_vision is not None else len(rows)
-    rows = rows[:at] + new + rows[at:]
-    merged = pd.DataFrame(rows, columns=list(out.columns))
-    merged["Train windows"] = pd.Series([None if v is None or v != v else int(v) for v in merged["Train windows"]], dtype=object)
-    return merged
