@@ -145,3 +145,12 @@ beyond:                     # notebook 09, beyond the paper (§5.3, §5.4 limita
     hesitation_prob: 0.30
     redo_loop_prob: 0.12
     handed: left
+
+sensitivity:                # notebook 10, why ours differs (rugbot/diagnostics.py); sizes bound its time, not what it measures
+  folds: 5                  # folds grouped by clip (or episode)
+  max_iter: 200             # boosting iterations of each tree ensemble
+  bootstrap: 200            # clip resamples for the 95% intervals
+  pair_frames_per_class: 4000
+  channel_frames: 20000     # frames of each domain for the channel table
+  lstm_train_windows: 20000 # each LSTM candidate, and the stated LSTM beside it (mixed, seed 0); bounds notebook 10's time
+  workers: 2

@@ -35,3 +35,11 @@ vision:                     # §2.5
 beyond:
   second_demonstrator:
     n_clips: 2
+
+sensitivity:
+  folds: 3
+  max_iter: 50
+  bootstrap: 50
+  pair_frames_per_class: 300
+  channel_frames: 2000
+  lstm_train_windows: 2000

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from rugbot.errors import RugbotError
 from rugbot import agreement, decoding, metrics, segments
 from rugbot.features import ablation_mask
 from rugbot.models import label as model_label
@@ -33,7 +34,7 @@ from rugbot.windows import from_frame_table
 NO_SECOND = "0 (no second annotator's boundary files; recorded clips: add <clip>.labels2.csv)"
 
 
-class StoredRunError(ValueError):
+class StoredRunError(RugbotError, ValueError):
     """A stored run that cannot be used here (one line naming the run)."""
 
 

@@ -18,13 +18,14 @@ import tempfile
 import time
 from pathlib import Path
 
+from rugbot.errors import RugbotError
 from rugbot.params import REPO_ROOT
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 
 
-class PlaceError(OSError):
+class PlaceError(RugbotError, OSError):
     """The cache or output folder cannot be used (``str()`` is one line naming it)."""
 
 

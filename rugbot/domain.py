@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from rugbot.grouped_cv import out_of_fold
 from rugbot.sequences import runs_of
 from rugbot.taxonomy import NAMES
 from rugbot.windows import episode_keys, window_index
@@ -92,56 +93,6 @@ def domain_windows(ft: pd.DataFrame, columns, width: int, per_domain: int, seed:
     return X, (dom[rows] == "real").astype(np.int64), keys[rows]
 
 
-def _fold_scores(X: np.ndarray, y: np.ndarray, tr: np.ndarray, te: np.ndarray, seed: int, max_iter: int) -> np.ndarray:
-    """P(real) of the ``te`` windows from gradient-boosted trees fit on the ``tr`` windows."""
-    from sklearn.ensemble import HistGradientBoostingClassifier
-    from threadpoolctl import threadpool_limits
-
-    # one OpenMP thread: on a busy 2-core machine spinning threads make the trees 30x slower, not faster
-    with threadpool_limits(limits=1, user_api="openmp"):
-        clf = HistGradientBoostingClassifier(max_iter=max_iter, random_state=seed)
-        clf.fit(X[tr], y[tr])
-        return clf.predict_proba(X[te])[:, 1]
-
-
-def _folds(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int):
-    """GroupKFold's (train, test) index pairs, after checking there is something to classify."""
-    from sklearn.model_selection import GroupKFold
-
-    if len(np.unique(y)) < 2:
-        raise ValueError("domain classifier: both domains need windows (got only one)")
-    n_groups = len(np.unique(groups))
-    if n_groups < folds:
-        raise ValueError(f"domain classifier: {n_groups} recordings, fewer than {folds} folds")
-    return list(GroupKFold(n_splits=folds).split(X, y, groups))
-
-
-def _out_of_fold(jobs: list, workers: int) -> list[np.ndarray]:
-    """Every (X, y, groups, folds, seed, max_iter) job's out-of-fold scores. With ``workers`` > 1
-    every fold of every job is one task of one pool of one-thread processes (the same fits, so the
-    same scores): the trees' fits are the whole cost (37.6 s of notebook 06 at paper scale, one core)."""
-    tasks, where = [], []
-    for j, (X, y, groups, folds, seed, max_iter) in enumerate(jobs):
-        for tr, te in _folds(X, y, groups, folds):
-            tasks.append((X, y, tr, te, seed, max_iter))
-            where.append((j, te))
-    if workers > 1 and len(tasks) > 1:
-        import os
-        from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
-
-        from rugbot.workers import die_with_parent
-        with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn"),
-                                 initializer=die_with_parent, initargs=(os.getpid(),)) as ex:
-            parts = list(ex.map(_fold_scores, *zip(*tasks)))
-    else:
-        parts = [_fold_scores(*t) for t in tasks]
-    scores = [np.zeros(len(y), dtype=np.float64) for _, y, *_ in jobs]
-    for (j, te), sc in zip(where, parts):
-        scores[j][te] = sc
-    return scores
-
-
 def _auc_ci(y: np.ndarray, score: np.ndarray, groups: np.ndarray, n_boot: int, seed: int) -> tuple[float, float, float]:
     """ROC AUC and its 95% interval from resampling recordings (groups) with replacement."""
     from sklearn.metrics import roc_auc_score
@@ -171,7 +122,8 @@ def grouped_auc(X: np.ndarray, y: np.ndarray, groups: np.ndarray, folds: int = 5
     drawn recording, so it reflects how many independent recordings the score rests on.
     ``workers`` > 1 fits the folds in that many one-thread processes (the same result).
     """
-    (score,) = _out_of_fold([(X, y, groups, folds, seed, max_iter)], workers)
+    (score,) = out_of_fold([(X, y, groups, folds, seed, max_iter, "domain classifier")], workers)
+    score = score[:, 1]
     return _auc_ci(y, score, groups, n_boot, seed)
 
 
@@ -188,7 +140,8 @@ def domain_classifier(ft: pd.DataFrame, width: int = 11, per_domain: int = 20_00
     if single_frames:     # the same on single frames: what one frame alone gives away
         sets.append(("all real-available (x, y, vx, vy, engaged), single frames", SHARED, 1))
     data = [domain_windows(ft, cols, w, per_domain, seed) for _, cols, w in sets]
-    scores = _out_of_fold([(X, y, g, folds, seed, max_iter) for X, y, g in data], workers)
+    scores = [p[:, 1] for p in out_of_fold([(X, y, g, folds, seed, max_iter, "domain classifier") for X, y, g in data],
+                                           workers)]
     rows = []
     for (name, _, _), (X, y, g), score in zip(sets, data, scores):
         auc, lo, hi = _auc_ci(y, score, g, n_boot, seed)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rugbot.errors import RugbotError
 from rugbot.taxonomy import N_CLASSES
 
 
@@ -109,7 +110,7 @@ META_COLUMNS: tuple[str, ...] = ("domain", "source", "episode", "frame", "split"
 FRAME_COLUMNS: tuple[str, ...] = META_COLUMNS + FEATURE_NAMES
 
 
-class FrameTableError(ValueError):
+class FrameTableError(RugbotError, ValueError):
     """A frame table that breaks the contract; ``str()`` names the table and the problem."""
 
 

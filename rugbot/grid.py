@@ -17,6 +17,7 @@ from collections import Counter
 
 import pandas as pd
 
+from rugbot.errors import RugbotError
 from rugbot import runs
 from rugbot.params import Params
 from rugbot.runs import RunResult, RunSpec
@@ -24,7 +25,7 @@ from rugbot.runs import RunResult, RunSpec
 SECTIONS = ("table2", "table3", "table4", "real_only_models", "seeds", "confusion")
 
 
-class GridError(RuntimeError):
+class GridError(RugbotError, RuntimeError):
     """The grid cannot run (e.g. the Dask scheduler does not answer); the message names why."""
 
 

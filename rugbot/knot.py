@@ -68,6 +68,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from rugbot.errors import RugbotError
 from rugbot.params import WarpParams, stable_hash
 from rugbot.taxonomy import SubAction
 from rugbot.warp import Warp
@@ -75,7 +76,7 @@ from rugbot.warp import Warp
 FRAMES = ("pair", "next_pair", "workstation")
 
 
-class ChoreographyError(ValueError):
+class ChoreographyError(RugbotError, ValueError):
     """A choreography that cannot be executed; ``str()`` names the sub-action and the point."""
 
 

@@ -20,6 +20,7 @@ from typing import Any, Literal, get_args
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 
+from rugbot.errors import RugbotError
 from rugbot.features import ABLATIONS
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -27,7 +28,7 @@ PARAMS_DIR = REPO_ROOT / "params"
 PROFILES = ("paper", "quick")
 
 
-class ParamsError(ValueError):
+class ParamsError(RugbotError, ValueError):
     """A params file that does not validate; ``str()`` is the one-line reason."""
 
 
@@ -461,6 +462,24 @@ class BeyondParams(_Section):
         return v
 
 
+class SensitivityParams(_Section):
+    """Notebook 10, why ours differs from the paper: the sizes of its diagnostics (rugbot.diagnostics).
+
+    The diagnostics' classifiers are gradient-boosted trees cross-validated with folds grouped by
+    clip (or episode); their sizes bound notebook 10's time, not what it measures."""
+
+    folds: int = Field(5, ge=2, le=20, description="folds, grouped by recording, of the diagnostics' classifiers")
+    max_iter: int = Field(200, ge=10, le=5000, description="boosting iterations of each diagnostic tree ensemble")
+    bootstrap: int = Field(200, ge=0, le=10_000, description="clip resamples for the diagnostics' 95% intervals")
+    pair_frames_per_class: int = Field(4000, ge=10, le=1_000_000, description="real frames of each class drawn for a "
+                                                                               "class pair's separability")
+    channel_frames: int = Field(20_000, ge=100, le=1_000_000, description="frames of each domain drawn for the channel "
+                                                                           "information table")
+    lstm_train_windows: int = Field(20_000, ge=500, le=10_000_000, description="training windows of each LSTM candidate "
+                                    "and of the stated LSTM it is compared with (mixed, first seed)")
+    workers: int = Field(2, ge=1, le=256, description="one-thread processes fitting the diagnostics' folds")
+
+
 class Params(_Section):
     profile: str = Field(description="name of the profile this file describes (letters, digits, _ . -)")
     seed: int = Field(0, ge=0, description="master seed for data generation")
@@ -474,6 +493,7 @@ class Params(_Section):
     experiments: ExperimentParams = ExperimentParams()
     vision: VisionParams = VisionParams()
     beyond: BeyondParams = BeyondParams()
+    sensitivity: SensitivityParams = SensitivityParams()
 
     # where these params came from (set by :func:`load`): a built-in profile file, and the overrides applied
     _builtin: bool = PrivateAttr(default=False)
@@ -493,6 +513,10 @@ class Params(_Section):
         if self.sim.knots_per_episode > self.warp.n_pairs:
             raise ValueError(f"sim.knots_per_episode ({self.sim.knots_per_episode}) exceeds warp.n_pairs "
                              f"({self.warp.n_pairs}): an episode ties its knots on consecutive pairs of one row")
+        folds = self.sensitivity.folds
+        if folds > self.sim.episodes or (self.recordings.clips_dir is None and folds > self.recordings.n_clips):
+            raise ValueError(f"sensitivity.folds ({folds}) exceeds the recordings it is grouped by (sim.episodes "
+                             f"{self.sim.episodes}, recordings.n_clips {self.recordings.n_clips})")
         if self.train.attention == "fused":
             head = self.models.transformer.d_model // self.models.transformer.heads
             if self.windows.width > FUSED_MAX_FRAMES or head > FUSED_MAX_HEAD_DIM:

@@ -16,6 +16,7 @@ from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 
+from rugbot.errors import RugbotError
 from rugbot import params as params_mod
 from rugbot.progress import PROGRESS_ENV, Tail
 from rugbot.cache import STAGE_LOG_ENV, file_sha256, out_dir as default_out_dir, stage_summary, write_json
@@ -27,7 +28,7 @@ RECORDED_PACKAGES = ("rugbot", "numpy", "pandas", "pyarrow", "torch", "scikit-le
                      "opencv-python-headless", "transformers", "matplotlib", "seaborn", "papermill", "pydantic")
 
 
-class SectionFailed(RuntimeError):
+class SectionFailed(RugbotError, RuntimeError):
     """A section notebook raised; the message names the notebook and the cell."""
 
 
@@ -200,14 +201,47 @@ def parse_only(only) -> list[str] | None:
         return None
     items = only.split(",") if isinstance(only, str) else [only] if isinstance(only, int) else only
     if not isinstance(items, (list, tuple)):
-        raise ValueError(f"only: expected a section number, a list of them or a comma-separated string (got {only!r})")
+        raise params_mod.ParamsError(f"only: expected a section number, a list of them or a comma-separated string (got {only!r})")
     out = []
     for it in items:
         s = str(it).strip()
         if isinstance(it, bool) or not s.isdigit() or not 0 < int(s) < 100:
-            raise ValueError(f"only: {it!r} is not a section number (01-99); got {only!r}")
+            raise params_mod.ParamsError(f"only: {it!r} is not a section number (01-99); got {only!r}")
         out.append(f"{int(s):02d}")
     return out
+
+
+def select_sections(nbs: list[Path], only: list[str] | None) -> list[Path]:
+    """The section notebooks ``only`` names (all when None); a number that names no section is refused,
+    naming the sections there are, before anything runs or is written."""
+    if only is None:
+        return nbs
+    have = {nb.name[:2] for nb in nbs}
+    missing = [o for o in only if o not in have]
+    if missing:
+        raise params_mod.ParamsError(f"only: no section {', '.join(missing)} (sections: "
+                                     f"{', '.join(nb.stem for nb in nbs) or 'none'}); nothing was run or written")
+    return [nb for nb in nbs if nb.name[:2] in only]
+
+
+PARTIAL = "MANIFEST.partial.json"     # the record of a run that must not replace the folder's complete one
+
+
+def complete_record(path: Path) -> bool:
+    """Whether ``path`` is the record of a run that executed every section and finished."""
+    try:
+        m = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return False
+    return (isinstance(m, dict) and bool(m.get("notebooks")) and "failed" not in m and m.get("only") is None
+            and "finished" in m)
+
+
+def record_path(out: Path, only: list[str] | None) -> Path:
+    """Where a run keeps its record while it runs (and, for an ``only`` run, after): ``MANIFEST.json``
+    unless that holds a complete run's record, which only another complete run replaces -- when it
+    has finished; until then, and for a run of some sections, the record is :data:`PARTIAL`."""
+    return out / (PARTIAL if complete_record(out / "MANIFEST.json") else "MANIFEST.json")
 
 
 def _failure(nb: Path, err: Exception) -> str:
@@ -230,16 +264,19 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     how long that took, and ``code_files`` / ``code_hash`` what it is a product of (see
     :func:`status`). Prints a line as each section starts and ends. Raises
     :class:`SectionFailed` naming notebook and cell.
+
+    The record: an ``only`` that names no section is refused before anything is written. A
+    complete run's ``MANIFEST.json`` is replaced only by another complete run, once it has
+    finished; a run of some sections, or one still running or failed, keeps its record in
+    ``MANIFEST.partial.json`` beside it (:func:`record_path`).
     """
     profile = resolve_profile(profile)
     overrides = dict(overrides or {})
     only = parse_only(only)
+    nbs = select_sections(section_notebooks(Path(notebooks_dir)), only)   # refused before anything is written
     p = params_mod.load(profile, overrides=overrides)
     out = default_out_dir(p)
     exe = executed_dir(p.run_name, out)
-    nbs = section_notebooks(Path(notebooks_dir))
-    if only:
-        nbs = [nb for nb in nbs if nb.name[:2] in only]
     manifest = {
         "git_commit": git_commit(),
         "profile": p.profile,
@@ -250,8 +287,10 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
         "machine": machine(),
         "packages": package_versions(),
         "output_dir": os.path.relpath(out, REPO_ROOT),
+        "only": only,
         "notebooks": {},
     }
+    record = record_path(out, only)
     files = code_files()
     manifest["code_hash"], manifest["code_files"] = code_hash(files), files
     t_all, cpu_all = time.perf_counter(), cpu_seconds(resource.RUSAGE_SELF) + cpu_seconds()
@@ -270,7 +309,7 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
         manifest["data"], manifest["data_seconds"] = stage_summary(stage_log)
 
     try:
-        _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages, progress)
+        _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, record, stages, progress)
     finally:
         tail.stop()
         for k, v in old_env.items():
@@ -285,7 +324,14 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
     # this process and every section kernel with its workers: cores x total_seconds minus this is idle
     manifest["cpu_seconds"] = round(cpu_seconds(resource.RUSAGE_SELF) + cpu_seconds() - cpu_all, 1)
     manifest["finished"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    write_json(out / "MANIFEST.json", manifest)
+    if only is None:                   # a complete run: its record is the folder's record
+        write_json(out / "MANIFEST.json", manifest)
+        (out / PARTIAL).unlink(missing_ok=True)
+    else:
+        write_json(record, manifest)
+        if record.name == PARTIAL:
+            _say(f"sections {', '.join(only)} done; their record is {PARTIAL} (MANIFEST.json keeps the complete run's)",
+                 progress)
     return manifest
 
 
@@ -339,7 +385,7 @@ def portable_metadata(nb_path: Path) -> None:
             Path(tmp).write_text(json.dumps(nb, indent=1, ensure_ascii=False) + "\n")
 
 
-def _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out, stages, progress) -> None:
+def _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, record, stages, progress) -> None:
     """Run the section notebooks in order, recording each in ``manifest``; stop at the first failure."""
     import papermill as pm
 
@@ -356,7 +402,7 @@ def _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out,
                                               "cpu_seconds": round(cpu_seconds() - c0, 1), "status": "failed"}
             manifest["failed"] = _failure(nb, e)
             stages()
-            write_json(out / "MANIFEST.json", manifest)
+            write_json(record, manifest)
             if dst.exists():
                 portable_metadata(dst)
             _say(f"section {i}/{len(nbs)} {nb.stem} FAILED after {time.perf_counter() - t0:.0f} s", progress)
@@ -367,6 +413,6 @@ def _execute(nbs, exe, profile, overrides, kernel, notebooks_dir, manifest, out,
         manifest["notebooks"][nb.stem] = {"seconds": round(secs, 1), "cpu_seconds": round(cpu, 1), "status": "ok",
                                           "executed": os.path.relpath(dst, REPO_ROOT)}
         stages()
-        write_json(out / "MANIFEST.json", manifest)          # a partial record survives a killed run
+        write_json(record, manifest)                         # a partial record survives a killed run
         _say(f"section {i}/{len(nbs)} {nb.stem} done in {secs:.0f} s, {cpu / secs if secs else 0:.2f} cores busy "
              f"({time.perf_counter() - t_all:.0f} s so far)", progress)

@@ -5,7 +5,7 @@ import re
 import numpy as np
 import pytest
 
-from rugbot import runner
+from rugbot import params, runner
 
 SOURCES = sorted(runner.NOTEBOOKS_DIR.glob("*.ipynb"))
 
@@ -64,7 +64,25 @@ def test_a_failing_section_stops_the_run_naming_notebook_and_cell(tmp_out, tmp_p
 
 
 SECTIONS = ("01_taxonomy", "02_tracking", "03_sim", "04_model_comparison", "05_ablation", "06_sim_to_real",
-            "07_seeds", "08_confusion_matrix", "09_beyond")
+            "07_seeds", "08_confusion_matrix", "09_beyond", "10_sensitivity")
+
+
+def test_every_claim_that_does_not_hold_says_why(quick_paper, quick_cache, monkeypatch):
+    """REPRODUCTION.md's why column: a diagnostic and its number (notebook 10's tables, or 06's and
+    07's), or "unexplained", for each claim that fails; nothing for one that holds."""
+    from rugbot import data, reproduction
+    monkeypatch.setenv("RUGBOT_CACHE", str(quick_cache))
+    p = params.load("quick")
+    c = reproduction.claims(p, data.frame_table(p, progress=False), quick_paper)
+    fails = c[~c["holds"].isin(["yes", "not run", "not judged"])]
+    assert len(fails) > 5 and (c.loc[~c.index.isin(fails.index), "why"] == "").all()
+    quoted = [w for w in fails["why"] if w != "unexplained"]
+    assert len(quoted) > len(fails) / 2 and all(re.search(r"`(why_\w+|domain_classifier|seeds_epochs)`", w) for w in quoted)
+    assert all(re.search(r"\d\.\d", w) for w in quoted)                      # each quotes its number
+    for name in ("why_pairs", "why_position", "why_bound", "why_channels", "why_zero_columns", "why_lstm"):
+        assert (quick_paper / f"{name}.csv").stat().st_size > 50, name
+    report = (quick_paper / "REPRODUCTION.md").read_text()
+    assert "## What this report can and cannot tell" in report and "| criterion | why |" in report
 
 
 def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
@@ -410,3 +428,97 @@ def test_section_setup_and_figure_helper(tmp_out, capsys):
     fig = plt.figure()
     report.show(fig)                                   # no name: shown only, nothing written
     assert fig.number not in plt.get_fignums() and not (sec.out / "None.png").exists()
+
+
+# ------------------------------------------------------------------------------------------
+# Errors a notebook user can read; a master that refuses to do nothing (issue 35)
+# ------------------------------------------------------------------------------------------
+def _execute(nb, out_nb, **parameters):
+    """Execute ``nb`` with papermill; returns (the executed notebook, the error papermill raised or None)."""
+    import nbformat
+    import papermill as pm
+    err = None
+    try:
+        pm.execute_notebook(str(nb), str(out_nb), parameters=parameters, kernel_name="python3", progress_bar=False,
+                            cwd=str(runner.NOTEBOOKS_DIR))
+    except pm.PapermillExecutionError as e:
+        err = e
+    return nbformat.read(out_nb, as_version=4), err
+
+
+def _error_outputs(nb):
+    return [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []) if o.output_type == "error"]
+
+
+def _snapshot(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_master_whose_only_selects_no_section_refuses_and_writes_nothing(tmp_out, tmp_path):
+    """``-p only 99`` (no notebook 99): the master stops with one line naming the sections there are,
+    and the output folder of an earlier run is left byte for byte as it was."""
+    tmp_out.mkdir(parents=True)
+    (tmp_out / "MANIFEST.json").write_text('{"profile": "quick", "notebooks": {"01_taxonomy": {"status": "ok"}}}\n')
+    (tmp_out / "REPRODUCTION.md").write_text("# Reproduction report\n\nan earlier run's\n")
+    (tmp_out / "table1_features.csv").write_text("a,b\n1,2\n")
+    before = _snapshot(tmp_out)
+    nb, err = _execute(runner.NOTEBOOKS_DIR / "00_paper.ipynb", tmp_path / "master.ipynb", profile="quick", only="99")
+    assert err is not None and err.ename == "ParamsError"
+    (shown,) = _error_outputs(nb)
+    assert len(shown.traceback) == 1 and "only: no section 99 (sections: 01_taxonomy" in shown.traceback[0]
+    assert _snapshot(tmp_out) == before
+    with pytest.raises(params.ParamsError, match="only: no section 99"):
+        runner.run_paper("quick", only=[1, 99], progress=False)         # one typo among good numbers: refused too
+    assert _snapshot(tmp_out) == before
+
+
+def test_a_params_error_in_a_notebook_is_one_line_and_a_bug_keeps_its_traceback(tmp_out, tmp_path, monkeypatch):
+    nb, err = _execute(runner.NOTEBOOKS_DIR / "01_taxonomy.ipynb", tmp_path / "01.ipynb", profile="quick",
+                       overrides={"train.epochz": 3})
+    (shown,) = _error_outputs(nb)
+    assert err.ename == "ParamsError" and shown.traceback == [
+        "ParamsError: overrides: train.epochz: unknown key (allowed: " + ", ".join(params.TrainParams.model_fields) + ")"]
+    import nbformat as nbf
+    bug = nbf.v4.new_notebook()
+    p = nbf.v4.new_code_cell('profile = "quick"')
+    p.metadata["tags"] = ["parameters"]
+    bug.cells = [p, nbf.v4.new_code_cell("def ratio(a, b):\n    return a / b\n\nratio(1, 0)")]
+    bug.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbf.write(bug, tmp_path / "bug.ipynb")
+    nb, err = _execute(tmp_path / "bug.ipynb", tmp_path / "bug-out.ipynb")
+    (shown,) = _error_outputs(nb)
+    assert err.ename == "ZeroDivisionError" and len(shown.traceback) > 3 and "ratio" in "".join(shown.traceback)
+    monkeypatch.setenv("RUGBOT_TRACEBACK", "1")                 # the project's errors' full traceback, on request
+    nb, _ = _execute(runner.NOTEBOOKS_DIR / "01_taxonomy.ipynb", tmp_path / "01-full.ipynb", profile="quick",
+                     overrides={"train.epochz": 3})
+    (shown,) = _error_outputs(nb)
+    assert len(shown.traceback) > 3 and "params.py" in "".join(shown.traceback)
+
+
+def test_only_a_complete_run_replaces_a_complete_runs_record(tmp_out, tmp_path):
+    """A run of some sections, or a failed one, keeps its record beside a complete run's, which it
+    leaves as it was."""
+    import nbformat as nbf
+    d = tmp_path / "nbs"
+    d.mkdir()
+    for name, src in (("01_ok.ipynb", "x = 1"), ("02_ok.ipynb", "y = 2")):
+        nb = nbf.v4.new_notebook()
+        p = nbf.v4.new_code_cell('profile = "quick"')
+        p.metadata["tags"] = ["parameters"]
+        nb.cells = [p, nbf.v4.new_code_cell(src)]
+        nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+        nbf.write(nb, d / name)
+    full = runner.run_paper("quick", progress=False, notebooks_dir=d)
+    record = (tmp_out / "MANIFEST.json").read_bytes()
+    assert runner.complete_record(tmp_out / "MANIFEST.json") and full["only"] is None
+    some = runner.run_paper("quick", only="02", progress=False, notebooks_dir=d)
+    assert (tmp_out / "MANIFEST.json").read_bytes() == record
+    assert json.loads((tmp_out / runner.PARTIAL).read_text())["notebooks"].keys() == {"02_ok"} == some["notebooks"].keys()
+    nbf.write(nbf.v4.new_notebook(cells=[nbf.v4.new_code_cell("1 / 0")], metadata=nb.metadata), d / "03_broken.ipynb")
+    with pytest.raises(runner.SectionFailed, match="03_broken"):
+        runner.run_paper("quick", progress=False, notebooks_dir=d)
+    assert (tmp_out / "MANIFEST.json").read_bytes() == record
+    assert "03_broken" in json.loads((tmp_out / runner.PARTIAL).read_text())["failed"]
+    (d / "03_broken.ipynb").unlink()
+    runner.run_paper("quick", progress=False, notebooks_dir=d)          # complete again: it is the record now
+    assert (tmp_out / "MANIFEST.json").read_bytes() != record and not (tmp_out / runner.PARTIAL).exists()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from rugbot.errors import RugbotError
 from rugbot.cache import cache_dir
 from rugbot.params import Params, stable_hash
 
@@ -21,7 +22,7 @@ log = logging.getLogger("rugbot.recordings")
 VIDEO_SUFFIXES = (".mp4", ".avi")
 
 
-class RecordingsError(ValueError):
+class RecordingsError(RugbotError, ValueError):
     """A recordings folder that cannot be used at all (one line naming the folder or file)."""
 
 

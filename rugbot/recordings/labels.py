@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rugbot.errors import RugbotError
 from rugbot.cache import atomic_path
 from rugbot.taxonomy import NAMES, is_allowed, label_of
 
@@ -33,7 +34,7 @@ _INT = re.compile(r"[0-9]+")   # ASCII digits only: int() also takes '1_0' and o
 COLUMNS = ("clip", "start_frame", "end_frame", "label")
 
 
-class LabelError(ValueError):
+class LabelError(RugbotError, ValueError):
     """A boundary file that cannot be used; ``str()`` names the file and the row."""
 
 

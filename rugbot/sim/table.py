@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rugbot.errors import RugbotError
 from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checked, seal
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.knot import KNOT, ChoreographyError
@@ -30,7 +31,7 @@ _NOT_IN_KEY = ("workers", "render_width", "render_height")
 IN_PROCESS_BELOW = 8      # episodes per worker below which no pool is started
 
 
-class SimDatasetError(RuntimeError):
+class SimDatasetError(RugbotError, RuntimeError):
     """No valid episode could be made for some index; ``str()`` names it and the reasons."""
 
 

@@ -11,6 +11,8 @@ module             notebook    what it builds
 ``seeds``          07          §4.4: the mixed Transformer per seed
 ``fig6``           08          §5.3 Figure 6: the confusion matrix and its per-class tables
 ``claims``         00          ``REPRODUCTION.md``'s claims table: one row per claim, one evaluator
+``why``            10, 00      the claims' *why* column, read from notebook 10's diagnostics, and
+                               notebook 10's figure
 =================  ==========  ====================================================================
 
 Each section builder takes one section's results (:func:`rugbot.grid.run_section`) and returns a

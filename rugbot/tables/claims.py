@@ -35,6 +35,7 @@ from rugbot.models import label as model_label
 from rugbot.params import Params
 from rugbot.tables import signed
 from rugbot.tables.fig6 import confusion_summary
+from rugbot.tables.why import Diagnostics, explain
 
 YES, NO, NOT_RUN, COMPARED = "yes", "no", "not run", "not judged"
 
@@ -87,13 +88,15 @@ class Claim:
     its text as the report prints it; ``ours`` reads our side from the stored runs (:class:`Stored`):
     a number's run (None: not run), or a statement's ``(our text, ok)`` (None: not run), ``ok`` being
     a bool, one bool per seed, or :data:`COMPARED`; ``criterion`` is a statement's (None: a number,
-    judged by :data:`RULE` against our interval). A new column (a "why" per claim, say) is a field
-    here, a name in :data:`COLUMNS` and a key in :func:`evaluate`'s row."""
+    judged by :data:`RULE` against our interval); ``why`` names the explanation
+    (:data:`rugbot.tables.why.EXPLAIN`) quoted when the claim does not hold (None: "unexplained").
+    A new column is a field here, a name in :data:`COLUMNS` and a key in :func:`evaluate`'s row."""
     section: str
     claim: str
     paper: float | str
     ours: Callable[["Stored"], object]
     criterion: str | None = None
+    why: str | None = None
 
 
 @dataclass
@@ -105,6 +108,7 @@ class Stored:
     vision: dict[str, float | None]
     coverage: str | None
     n_boot: int
+    diagnostics: Diagnostics | None = None
 
     def __post_init__(self):
         sd = self.res["seeds"]
@@ -271,6 +275,13 @@ def _coverage_shown(s):
     return None if s.coverage is None else (s.coverage, COMPARED)
 
 
+# which explanation (rugbot.tables.why) a number quotes when it does not hold
+NUMBER_WHY = {"logreg_frame": "frame_bound", "logreg_window": "window_bound", "lstm": "lstm", "conv1d": "window_bound",
+              "transformer": "window_bound"}
+ABLATION_WHY = {("mixed", "no_hook_pos"): "position", ("real_only", "no_hook_pos"): "position",
+                ("mixed", "no_hook_kin"): "zero", ("real_only", "no_hook_kin"): "zero", ("mixed", "no_arm_joints"): "channels"}
+
+
 def claim_rows(params: Params) -> list[Claim]:
     """Every claim at ``params`` (its models, ablations, regimes and window), in the report's order."""
     P, W, ex = paper, params.windows.width, params.experiments
@@ -278,27 +289,29 @@ def claim_rows(params: Params) -> list[Claim]:
     kinematic = ("logreg_frame", "logreg_window", "conv1d", "transformer")
     confusions = ", ".join(f"{t}→{p}" for t, p in P.TOP_CONFUSIONS)
     return [
-        *(Claim("Table 2", f"{model_label(m, W)}, mixed, test macro-F1", P.TABLE2[m], _stored_run("table2", (m,)))
-          for m in ex.models),
+        *(Claim("Table 2", f"{model_label(m, W)}, mixed, test macro-F1", P.TABLE2[m], _stored_run("table2", (m,)),
+                why=NUMBER_WHY[m]) for m in ex.models),
         *(Claim("Table 2", f"{label}, macro-F1 (validation*; SmolVLM: 64-frame smoke test)", _fmt(P.TABLE2[key]),
                 _vision(label), "within ±0.05 of the paper (no interval for vision rows)") for label, key in P.VISION_ROWS.items()),
         Claim("§4.1", "Conv1D ≈ Transformer", f"{P.TABLE2['conv1d']:.3f} vs {P.TABLE2['transformer']:.3f}",
               _conv1d_vs_transformer, "|Conv1D − Transformer| ≤ 0.02"),
-        Claim("§4.1", "the LSTM collapses", _fmt(P.TABLE2["lstm"]), _lstm, "LSTM F1 < half the Transformer's"),
+        Claim("§4.1", "the LSTM collapses", _fmt(P.TABLE2["lstm"]), _lstm, "LSTM F1 < half the Transformer's", "lstm"),
         Claim("§4.1", f"a {W}-frame window raises LogReg (paper: {P.WINDOW} frames, "
                       f"{P.TABLE2['logreg_window'] - P.TABLE2['logreg_frame']:+.3f})",
               f"{P.TABLE2['logreg_frame']:.3f} → {P.TABLE2['logreg_window']:.3f}", _window, f"window-{W} F1 > per-frame F1"),
         Claim("§4.1", "every kinematic model but the LSTM beats every vision row",
               f"min {min(P.TABLE2[m] for m in kinematic):.3f} > max {max(P.TABLE2[k] for k in P.VISION_ROWS.values()):.3f}",
               _kinematic_beats_vision,
-              "min(kinematic test F1, LSTM aside) > max(vision val F1), over the vision rows that ran (the offline HOG row included)"),
-        *(Claim("Table 3", f"{ABLATION_LABELS[abl]}, {tag}", P.TABLE3[reg][abl], _stored_run("table3", (reg, abl)))
+              "min(kinematic test F1, LSTM aside) > max(vision val F1), over the vision rows that ran (the offline HOG row included)",
+              "frame_bound"),
+        *(Claim("Table 3", f"{ABLATION_LABELS[abl]}, {tag}", P.TABLE3[reg][abl], _stored_run("table3", (reg, abl)),
+                why=ABLATION_WHY.get((reg, abl), "window_bound"))
           for reg, tag in (("mixed", "mixed"), ("real_only", "real-only")) for abl in ex.ablations),
         Claim("§4.2", "mixed: arm joints are the most important group", f"Δ {signed(d3['mixed']['no_arm_joints'])} (largest drop)",
-              _ablation("mixed", _arm_joints_mixed), "no_arm_joints has the largest single-group drop (mixed)"),
+              _ablation("mixed", _arm_joints_mixed), "no_arm_joints has the largest single-group drop (mixed)", "channels"),
         Claim("§4.2", "mixed: hook velocity matters more than hook position",
               f"Δ {signed(d3['mixed']['no_hook_vel'])} vs {signed(d3['mixed']['no_hook_pos'])}",
-              _ablation("mixed", _velocity_over_position), "Δ(no vel) < Δ(no pos), mixed"),
+              _ablation("mixed", _velocity_over_position), "Δ(no vel) < Δ(no pos), mixed", "position"),
         Claim("§4.2", "real-only: hook position and velocity are the dominant signals",
               f"Δ {signed(d3['real_only']['no_hook_pos'])}, {signed(d3['real_only']['no_hook_vel'])}",
               _ablation("real_only", _two_largest_drops), "the two largest single-group drops (real-only) are hook position and velocity"),
@@ -306,28 +319,29 @@ def claim_rows(params: Params) -> list[Claim]:
               _no_hook_kin_real_only, "F1 < 0.25"),
         Claim("§4.2", "real-only: arm joints have negligible impact", f"Δ {signed(d3['real_only']['no_arm_joints'])}",
               _arm_joints_real_only, "|Δ| ≤ 0.02 (the joints are zero in real clips, so with the same seed the run is the same)"),
-        *(Claim("Table 4", f"Transformer, {reg.replace('_', '-')}", P.TABLE4[reg], _stored_run("table4", (reg,)))
-          for reg in ex.regimes),
+        *(Claim("Table 4", f"Transformer, {reg.replace('_', '-')}", P.TABLE4[reg], _stored_run("table4", (reg,)),
+                why="domains" if reg == "synthetic_only" else "window_bound") for reg in ex.regimes),
         Claim("§4.3", "mixed > real-only > synthetic-only",
               " > ".join(f"{P.TABLE4[r]:.3f}" for r in ("mixed", "real_only", "synthetic_only")), _regime_order,
               "strict order of test F1"),
         Claim("§5.1", "synthetic data raises real-only by ≈ 0.24", f"{P.TABLE4['mixed'] - P.TABLE4['real_only']:+.3f}",
               _synthetic_gain, "mixed − real-only ≥ 0.10"),
-        Claim("§4.3", "synthetic-only collapses on real test", _fmt(P.TABLE4["synthetic_only"]), _synthetic_only, "F1 < 0.30"),
-        *(Claim("§4.3", f"{model_label(m, W)}, real-only", P.REAL_ONLY_BY_MODEL[m], _stored_run("real_only_models", (m,)))
-          for m in kinematic if m in ex.models),
+        Claim("§4.3", "synthetic-only collapses on real test", _fmt(P.TABLE4["synthetic_only"]), _synthetic_only, "F1 < 0.30",
+              "domains"),
+        *(Claim("§4.3", f"{model_label(m, W)}, real-only", P.REAL_ONLY_BY_MODEL[m], _stored_run("real_only_models", (m,)),
+                why=NUMBER_WHY[m]) for m in kinematic if m in ex.models),
         Claim("§4.4", "stable across seeds", f"{P.SEEDS['mean']:.3f} ± {P.SEEDS['spread']:.3f}", _seed_spread,
-              "std over seeds ≤ 0.01"),
+              "std over seeds ≤ 0.01", "seeds"),
         Claim("§4.4", f"{P.SEEDS['weakest_class']} is the weakest class for every seed", P.SEEDS["weakest_class"], _weakest_class,
-              f"the lowest-F1 class is {P.SEEDS['weakest_class']} at every seed"),
+              f"the lowest-F1 class is {P.SEEDS['weakest_class']} at every seed", "loops"),
         Claim("§4.1", f"highest per-class F1: {', '.join(P.PER_CLASS_HIGHEST)}",
               ", ".join(f"{P.PER_CLASS_F1[c]:.2f}" for c in P.PER_CLASS_HIGHEST), _per_class(slice(None, 3), P.PER_CLASS_HIGHEST),
-              "the same three classes on top"),
+              "the same three classes on top", "loops"),
         Claim("§4.1", f"lowest per-class F1: {', '.join(P.PER_CLASS_LOWEST)}",
               ", ".join(f"{P.PER_CLASS_F1[c]:.2f}" for c in P.PER_CLASS_LOWEST), _per_class(slice(-2, None), P.PER_CLASS_LOWEST),
-              "the same two classes at the bottom"),
+              "the same two classes at the bottom", "loops"),
         Claim("§5.3", f"largest confusions: {confusions}", ", ".join(f"{v:.1%}" for v in P.TOP_CONFUSIONS.values()),
-              _top_confusions, "the same two off-diagonal cells are the largest"),
+              _top_confusions, "the same two off-diagonal cells are the largest", "loops"),
         Claim("§3.2", "a representative clip is ≈87% tracked",
               f"{cov['covered']:.1%} ({cov['aruco']:.1%} ArUco, {cov['tape']:.1%} tape, {cov['interpolated']:.1%} interpolated)",
               _coverage_shown, "shown for comparison only: the surrogate's coverage is not tuned to it"),
@@ -336,7 +350,7 @@ def claim_rows(params: Params) -> list[Claim]:
 
 # --- the evaluator ------------------------------------------------------------------------------
 
-COLUMNS = ("section", "claim", "paper", "ours", "holds", "criterion")
+COLUMNS = ("section", "claim", "paper", "ours", "holds", "criterion", "why")
 
 
 def judge_number(paper_v: float, r, s: Stored) -> dict:
@@ -374,5 +388,8 @@ def evaluate(rows: list[Claim], s: Stored) -> pd.DataFrame:
     out = []
     for c in rows:
         judged = judge_number(c.paper, c.ours(s), s) if c.criterion is None else judge_statement(c, s)
-        out.append({"section": c.section, "claim": c.claim, "paper": _fmt(c.paper) if c.criterion is None else c.paper, **judged})
+        fails = judged["holds"] not in (YES, NOT_RUN, COMPARED)
+        why = (explain(c.why, s.diagnostics) if s.diagnostics is not None else "not measured") if fails else ""
+        out.append({"section": c.section, "claim": c.claim, "paper": _fmt(c.paper) if c.criterion is None else c.paper,
+                    **judged, "why": why})
     return pd.DataFrame(out, columns=list(COLUMNS))

@@ -34,8 +34,10 @@ import cv2
 import numpy as np
 import yaml
 
+from rugbot.errors import RugbotError
 
-class CalibrationError(ValueError):
+
+class CalibrationError(RugbotError, ValueError):
     """A calibration file that cannot be used; ``str()`` names the file and the field."""
 
 

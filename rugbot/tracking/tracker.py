@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
+from rugbot.errors import RugbotError
 from rugbot.params import TrackingParams
 from rugbot.tracking.calibration import Calibration, CalibrationError, load_calibration
 
@@ -25,7 +26,7 @@ SOURCES = ("aruco", "tape", "interp", "none")
 TRACK_COLUMNS = ("frame", "source", "tip_u", "tip_v", "x", "y", "n_markers", "handle_dx", "handle_dy")
 
 
-class TrackError(ValueError):
+class TrackError(RugbotError, ValueError):
     """A video that cannot be tracked; ``str()`` is one line naming the file."""
 
 

@@ -26,13 +26,14 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rugbot.errors import RugbotError
 from rugbot.cache import file_sha256
 from rugbot.features import FEATURE_NAMES
 
 ID_COLUMNS = ("episode", "frame")
 
 
-class FramesError(ValueError):
+class FramesError(RugbotError, ValueError):
     """Bad input to frame sampling; ``str()`` is one line naming what is wrong."""
 
 

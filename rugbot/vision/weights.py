@@ -14,6 +14,8 @@ import json
 import os
 from pathlib import Path
 
+from rugbot.errors import RugbotError
+
 WEIGHT_FILES = ("model.safetensors", "pytorch_model.bin")
 
 
@@ -21,7 +23,7 @@ class WeightsMissing(FileNotFoundError):
     """The weights directory is absent (``str()`` is one line)."""
 
 
-class WeightsError(ValueError):
+class WeightsError(RugbotError, ValueError):
     """The weights directory holds the wrong model or a broken file (``str()`` is one line)."""
 
 
