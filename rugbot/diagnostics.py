@@ -110,7 +110,9 @@ def pair_separability(ft: pd.DataFrame, width: int = 11, pairs=None, folds: int 
     pairs = order if pairs is None else [tuple(SubAction[n] if isinstance(n, str) else n for n in p) for p in pairs]
     sets = [("single frames", 1, False), (f"{width}-frame windows", width, False)]
     jobs, meta = [], []
-    for a, b in pairs:
+    present = set(np.unique(label[real]).tolist())
+    absent = [(a, b) for a, b in pairs if a not in present or b not in present]   # e.g. recorded clips without ADVANCE
+    for a, b in [q for q in pairs if q not in absent]:
         rows = _binary_rows(label, real, a, b, per_class, seed)
         y = (label[rows] == b).astype(np.int64)
         named = (NAMES[a], NAMES[b]) in NAMED_PAIRS
@@ -126,6 +128,8 @@ def pair_separability(ft: pd.DataFrame, width: int = 11, pairs=None, folds: int 
                                 n_boot, seed)
         out.append({"pair": pair, "features": name, "windows": len(y), "balanced accuracy": _balanced_accuracy(y, pred),
                     "ci_low": lo, "ci_high": hi, "auc": _auc(y, p[:, 1])})
+    out += [{"pair": f"{NAMES[a]} / {NAMES[b]}", "features": "not measured: a class has no real frames", "windows": 0,
+             "balanced accuracy": np.nan, "ci_low": np.nan, "ci_high": np.nan, "auc": np.nan} for a, b in absent]
     return pd.DataFrame(out)
 
 
@@ -161,7 +165,7 @@ def position_information(ft: pd.DataFrame, folds: int = 5, n_boot: int = 200, se
     label = ft["label"].to_numpy()[real]
     groups = ft["episode"].astype(str).to_numpy()[real]
     jobs, meta = [], []
-    for c in range(len(NAMES)):
+    for c in np.unique(label):                              # the classes the real frames hold
         y = (label == c).astype(np.int64)
         for name, X in (("absolute (x, y)", xy), ("relative to the active pair (x - pair x, y)", rel)):
             jobs.append((X, y, groups, folds, seed, max_iter, "position information"))

@@ -99,3 +99,14 @@ def test_folds_beyond_the_recordings_are_refused_in_one_line():
     with pytest.raises(TooFewRecordings, match="4 recordings, fewer than 5 folds") as e:
         D.pair_separability(ft, width=1, pairs=[("GRASP", "RESET")], folds=5, n_boot=0, max_iter=10)
     assert isinstance(e.value, RugbotError)
+
+
+def test_a_class_the_real_clips_lack_is_reported_not_fitted():
+    """Recorded clips without one sub-action (say, no ADVANCE): its pairs say so, the rest are measured."""
+    ft = _real_table(3)
+    ft = ft[~((ft["domain"] == "real") & (ft["label"] == SubAction.ADVANCE))].reset_index(drop=True)
+    ft["frame"] = ft.groupby(["domain", "episode"]).cumcount()
+    t = D.pair_separability(ft, width=1, pairs=[("GRASP", "RESET"), ("PULL", "ADVANCE")], folds=3, n_boot=0, max_iter=10)
+    assert t.set_index("pair").loc["PULL / ADVANCE", "features"].startswith("not measured")
+    assert (t.loc[t["pair"] == "GRASP / RESET", "windows"] > 0).all()
+    assert "ADVANCE" not in set(D.position_information(ft, folds=3, n_boot=0, max_iter=10)["class"])
