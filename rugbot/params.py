@@ -513,10 +513,6 @@ class Params(_Section):
         if self.sim.knots_per_episode > self.warp.n_pairs:
             raise ValueError(f"sim.knots_per_episode ({self.sim.knots_per_episode}) exceeds warp.n_pairs "
                              f"({self.warp.n_pairs}): an episode ties its knots on consecutive pairs of one row")
-        folds = self.sensitivity.folds
-        if folds > self.sim.episodes or (self.recordings.clips_dir is None and folds > self.recordings.n_clips):
-            raise ValueError(f"sensitivity.folds ({folds}) exceeds the recordings it is grouped by (sim.episodes "
-                             f"{self.sim.episodes}, recordings.n_clips {self.recordings.n_clips})")
         if self.train.attention == "fused":
             head = self.models.transformer.d_model // self.models.transformer.heads
             if self.windows.width > FUSED_MAX_FRAMES or head > FUSED_MAX_HEAD_DIM:

@@ -90,13 +90,12 @@ def test_the_lstm_candidates_change_only_what_they_name():
 
 
 def test_folds_beyond_the_recordings_are_refused_in_one_line():
+    """How many recordings there are is the data's (a user's clips folder), so the diagnostics refuse,
+    naming both numbers and the key, when they run -- not a params file that other sections can use."""
     from rugbot.errors import RugbotError
     from rugbot.grouped_cv import TooFewRecordings
-    from rugbot.params import ParamsError, load
-    with pytest.raises(ParamsError, match=r"sensitivity.folds \(7\) exceeds the recordings"):
-        load("quick", overrides={"sensitivity.folds": 7})
     ft = toy.frame_table(n_sim=2, n_real=(2, 1, 1), frames=100)        # 4 clips: 5 folds cannot be grouped by clip
-    with pytest.raises(TooFewRecordings, match="4 recordings, fewer than 5 folds") as e:
+    with pytest.raises(TooFewRecordings, match=r"4 recordings, fewer than 5 folds \(sensitivity.folds\)") as e:
         D.pair_separability(ft, width=1, pairs=[("GRASP", "RESET")], folds=5, n_boot=0, max_iter=10)
     assert isinstance(e.value, RugbotError)
 
