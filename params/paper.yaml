@@ -1,4 +1,4 @@
-# Paper scale: every number of the paper's methods. Validated by rugbot/params.py;
+# Paper scale: every number of the paper's methods. Validated by rugbot/params/;
 # check with `rugbot params check params/paper.yaml`.
 profile: paper
 seed: 0
@@ -20,7 +20,7 @@ sim:                        # §3.3
   timestep: 0.002
   joint_noise_rad: 0.04
   feature_noise: 0.003
-  durations_s:              # the robot's pace along the knot's paths (reasons: rugbot/params.py SimDurations)
+  durations_s:              # the robot's pace along the knot's paths (reasons: rugbot/params/data.py SimDurations)
     grasp: 2.6
     loop_r: 3.25
     loop_l: 3.25
@@ -50,7 +50,7 @@ recordings:                 # §3.2
   width: 640                # 640x480: the 18 mm markers get ~29 px (at 320x240 ~14 px, too few when tilted)
   height: 480
   labels_fsm: warn          # boundary rows in an order the FSM forbids: warn (naming the rows), refuse, ignore
-  surrogate:                # the demonstrator's behaviour; reasons in rugbot/params.py and rugbot/recordings/surrogate/motion.py
+  surrogate:                # the demonstrator's behaviour; reasons in rugbot/params/ and rugbot/recordings/surrogate/motion.py
     workers: 2
     tempo_sigma: 0.12
     hesitation_prob: 0.15
@@ -132,7 +132,7 @@ vision:                     # §2.5
   balanced: true             # class-balanced heads, as the kinematic models (§2.1)
   hog_size: [128, 96]        # offline appearance baseline: HOG on 128x96 grey frames
 
-beyond:                     # notebook 09, beyond the paper (§5.3, §5.4 limitations 1-2); reasons in rugbot/params.py
+beyond:                     # notebook 09, beyond the paper (§5.3, §5.4 limitations 1-2); reasons in rugbot/params/
   overlaps: [0.10, 0.25, 0.50]   # F1@{10,25,50}, as MS-TCN reports
   min_duration_quantile: 0.05    # FSM decoding: minimum duration = 5th percentile of training segment lengths
   second_annotator:

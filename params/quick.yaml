@@ -1,6 +1,6 @@
 # Quick scale: the paper profile, small, so the whole paper runs in minutes (CI). This file states
 # only what differs from params/paper.yaml; loading merges it over that file (`base`). Validated
-# by rugbot/params.py; check with `rugbot params check params/quick.yaml`.
+# by rugbot/params/; check with `rugbot params check params/quick.yaml`.
 base: paper
 profile: quick
 

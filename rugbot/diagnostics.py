@@ -28,6 +28,7 @@ import itertools
 import numpy as np
 import pandas as pd
 
+from rugbot import metrics
 from rugbot.features import ABLATIONS, FEATURE_NAMES, GROUPS, REAL_ZERO_MASK, SIM_ONLY_MASK, ablation_mask
 from rugbot.grouped_cv import out_of_fold
 from rugbot.sequences import runs_of
@@ -46,26 +47,37 @@ def _rows(ft: pd.DataFrame, domain: str = "real", split: str | None = None) -> n
     return np.flatnonzero(m)
 
 
-def windows(ft: pd.DataFrame, rows: np.ndarray, columns=SHARED, width: int = 11, relative: bool = False) -> np.ndarray:
-    """(len(rows), width * len(columns)) flattened, edge-padded windows centred on ``rows``;
-    ``relative``: the hook's x and y as offsets from the centre frame's (where the hook is, gone;
-    how it moves, kept)."""
-    idx = window_index(episode_keys(ft), width)[rows]                  # (n, W)
-    feats = ft[list(columns)].to_numpy(dtype=np.float32)
-    X = feats[idx]                                                     # (n, W, C)
-    if relative:
-        for c, name in enumerate(columns):
-            if name in ("hook_x", "hook_y"):
-                X[:, :, c] -= X[:, width // 2, c][:, None]
-    return X.reshape(len(rows), -1)
+class Frames:
+    """The frame table's ``columns`` and its window indices, each computed once, whatever the number
+    of windows drawn from them (a paper-scale table has 295K rows)."""
+
+    def __init__(self, ft: pd.DataFrame, columns=SHARED):
+        self.columns = tuple(columns)
+        self.feats = ft[list(self.columns)].to_numpy(dtype=np.float32)
+        self.keys = episode_keys(ft)
+        self._index: dict[int, np.ndarray] = {}
+
+    def windows(self, rows: np.ndarray, width: int = 11, relative: bool = False) -> np.ndarray:
+        """(len(rows), width * len(columns)) flattened, edge-padded windows centred on ``rows``;
+        ``relative``: the hook's x and y as offsets from the centre frame's (where the hook is, gone;
+        how it moves, kept)."""
+        if width not in self._index:
+            self._index[width] = window_index(self.keys, width)
+        X = self.feats[self._index[width][rows]]                      # (n, W, C)
+        if relative:
+            for c, name in enumerate(self.columns):
+                if name in ("hook_x", "hook_y"):
+                    X[:, :, c] -= X[:, width // 2, c][:, None]
+        return X.reshape(len(rows), -1)
 
 
 def _balanced_accuracy(y: np.ndarray, pred: np.ndarray) -> float:
-    return float(np.mean([np.mean(pred[y == c] == c) for c in np.unique(y)]))
+    return float(metrics.balanced_accuracy_from_confusion(metrics.confusion(y, pred, 2)))
 
 
-def _clip_interval(stat, y, score, groups, n_boot: int, seed: int) -> tuple[float, float]:
-    """95% interval of ``stat(y, score)`` when clips are resampled with replacement."""
+def _auc_interval(y, score, groups, n_boot: int, seed: int) -> tuple[float, float]:
+    """95% interval of the ROC AUC when clips are resampled with replacement (a ranking statistic,
+    so not the confusion-matrix bootstrap of :func:`rugbot.metrics.bootstrap_ci`)."""
     if not n_boot:
         return np.nan, np.nan
     rng = np.random.default_rng(seed)
@@ -75,7 +87,7 @@ def _clip_interval(stat, y, score, groups, n_boot: int, seed: int) -> tuple[floa
     for _ in range(n_boot):
         rows = np.concatenate([members[g] for g in rng.integers(0, len(ug), len(ug))])
         if len(np.unique(y[rows])) == len(np.unique(y)):
-            vals.append(stat(y[rows], score[rows]))
+            vals.append(_auc(y[rows], score[rows]))
     lo, hi = np.percentile(vals, [2.5, 97.5]) if vals else (np.nan, np.nan)
     return float(lo), float(hi)
 
@@ -105,6 +117,7 @@ def pair_separability(ft: pd.DataFrame, width: int = 11, pairs=None, folds: int 
     label = ft["label"].to_numpy()
     groups = ft["episode"].astype(str).to_numpy()
     real = _rows(ft, "real")
+    frames = Frames(ft, columns)
     order = [tuple(SubAction[n] for n in p) for p in NAMED_PAIRS]
     order += [p for p in itertools.combinations(range(len(NAMES)), 2) if p not in order and p[::-1] not in order]
     pairs = order if pairs is None else [tuple(SubAction[n] if isinstance(n, str) else n for n in p) for p in pairs]
@@ -118,14 +131,13 @@ def pair_separability(ft: pd.DataFrame, width: int = 11, pairs=None, folds: int 
         named = (NAMES[a], NAMES[b]) in NAMED_PAIRS
         for name, w, rel in sets + ([(f"{width}-frame windows, positions relative to the centre frame", width, True)]
                                     if named else []):
-            jobs.append((windows(ft, rows, columns, w, rel), y, groups[rows], folds, seed, max_iter, "pair separability"))
+            jobs.append((frames.windows(rows, w, rel), y, groups[rows], folds, seed, max_iter, "pair separability"))
             meta.append((f"{NAMES[a]} / {NAMES[b]}", name, rows))
     probs = out_of_fold(jobs, workers)
     out = []
     for (pair, name, rows), (X, y, g, *_), p in zip(meta, jobs, probs):
         pred = (p[:, 1] > 0.5).astype(np.int64)
-        lo, hi = _clip_interval(lambda yy, pp: _balanced_accuracy(yy, (pp > 0.5).astype(np.int64)), y, p[:, 1], g,
-                                n_boot, seed)
+        lo, hi = metrics.bootstrap_ci(y, pred, g, n_boot, seed, n_classes=2, stat=metrics.balanced_accuracy_from_confusion)
         out.append({"pair": pair, "features": name, "windows": len(y), "balanced accuracy": _balanced_accuracy(y, pred),
                     "ci_low": lo, "ci_high": hi, "auc": _auc(y, p[:, 1])})
     out += [{"pair": f"{NAMES[a]} / {NAMES[b]}", "features": "not measured: a class has no real frames", "windows": 0,
@@ -172,7 +184,7 @@ def position_information(ft: pd.DataFrame, folds: int = 5, n_boot: int = 200, se
             meta.append((NAMES[c], name))
     out = []
     for (cls, name), (X, y, g, *_), p in zip(meta, jobs, out_of_fold(jobs, workers)):
-        lo, hi = _clip_interval(_auc, y, p[:, 1], g, n_boot, seed)
+        lo, hi = _auc_interval(y, p[:, 1], g, n_boot, seed)
         out.append({"class": cls, "features": name, "frames": len(y), "auc": _auc(y, p[:, 1]), "ci_low": lo, "ci_high": hi})
     return pd.DataFrame(out)
 
@@ -182,17 +194,17 @@ def seven_class_bound(ft: pd.DataFrame, width: int = 11, n_boot: int = 1000, see
     """``features, test macro-F1 (+ interval over test clips)``: gradient-boosted trees on the
     real-available features of the real train clips, scored on the real test clips -- what those
     features tell about all seven classes, from single frames and from windows."""
-    from rugbot import metrics
     from rugbot.grouped_cv import fold_proba
 
     label = ft["label"].to_numpy()
     clips = ft["episode"].astype(str).to_numpy()
     tr, te = _rows(ft, "real", "train"), _rows(ft, "real", "test")
     rows = np.concatenate([tr, te])
+    frames = Frames(ft)
     out = []
     for name, w, rel in (("single frames", 1, False), (f"{width}-frame windows", width, False),
                          (f"{width}-frame windows, positions relative to the centre frame", width, True)):
-        X = windows(ft, rows, SHARED, w, rel)
+        X = frames.windows(rows, w, rel)
         y = label[rows]
         p = fold_proba(X, y, np.arange(len(tr)), np.arange(len(tr), len(rows)), seed, max_iter)
         pred = np.unique(y)[p.argmax(1)]
@@ -216,8 +228,6 @@ def channel_information(ft: pd.DataFrame, folds: int = 5, per_domain: int = 20_0
     """``domain, channels, macro-F1``: all seven classes from single frames of one channel group,
     cross-validated with folds grouped by episode or clip, in each domain (a channel that is zero
     in every real row is reported as such, not fitted)."""
-    from rugbot import metrics
-
     rng = np.random.default_rng(seed)
     label = ft["label"].to_numpy()
     groups = episode_keys(ft)

@@ -42,6 +42,13 @@ def macro_f1_from_confusion(m: np.ndarray) -> np.ndarray:
     return (f1 * present).sum(axis=-1) / np.maximum(present.sum(axis=-1), 1)
 
 
+def balanced_accuracy_from_confusion(m: np.ndarray) -> np.ndarray:
+    """Mean recall over the classes with true frames (scikit-learn's ``balanced_accuracy_score``)."""
+    _, rec, _, _ = _prf(m)
+    support = m.sum(axis=-1) > 0
+    return (rec * support).sum(axis=-1) / np.maximum(support.sum(axis=-1), 1)
+
+
 def macro_f1(y_true, y_pred, n_classes: int = N_CLASSES) -> float:
     """Macro-F1 over the classes present in y_true or y_pred (equals scikit-learn's)."""
     return float(macro_f1_from_confusion(confusion(y_true, y_pred, n_classes)))
@@ -56,8 +63,9 @@ def per_class(y_true, y_pred, n_classes: int = N_CLASSES, names=NAMES) -> pd.Dat
 
 
 def bootstrap_ci(y_true, y_pred, clips, n_boot: int = 1000, seed: int = 0, level: float = 0.95,
-                 n_classes: int = N_CLASSES) -> tuple[float, float]:
-    """Percentile interval of macro-F1 when the test *clips* are resampled with replacement.
+                 n_classes: int = N_CLASSES, stat=macro_f1_from_confusion) -> tuple[float, float]:
+    """Percentile interval of macro-F1 (or another ``stat`` of confusion matrices (..., C, C)) when
+    the test *clips* are resampled with replacement.
 
     Frames of a clip are correlated, so clips (not frames) are the unit that is resampled.
     Returns (nan, nan) when ``n_boot`` is 0.
@@ -72,9 +80,9 @@ def bootstrap_ci(y_true, y_pred, clips, n_boot: int = 1000, seed: int = 0, level
     rng = np.random.default_rng(seed)
     counts = np.stack([np.bincount(rng.integers(0, len(ids), len(ids)), minlength=len(ids)) for _ in range(n_boot)])
     boot = (counts @ per_clip).reshape(n_boot, n_classes, n_classes)
-    f1 = macro_f1_from_confusion(boot)
+    values = stat(boot)
     a = (1 - level) / 2
-    lo, hi = np.quantile(f1, [a, 1 - a])
+    lo, hi = np.quantile(values, [a, 1 - a])
     return (float(lo), float(hi))
 
 

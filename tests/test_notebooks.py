@@ -492,7 +492,7 @@ def test_a_params_error_in_a_notebook_is_one_line_and_a_bug_keeps_its_traceback(
     nb, _ = _execute(runner.NOTEBOOKS_DIR / "01_taxonomy.ipynb", tmp_path / "01-full.ipynb", profile="quick",
                      overrides={"train.epochz": 3})
     (shown,) = _error_outputs(nb)
-    assert len(shown.traceback) > 3 and "params.py" in "".join(shown.traceback)
+    assert len(shown.traceback) > 3 and "rugbot/params/" in "".join(shown.traceback)   # the package's own frames
 
 
 def test_only_a_complete_run_replaces_a_complete_runs_record(tmp_out, tmp_path):

@@ -8,7 +8,7 @@ from torch import nn
 from rugbot.train import TorchClassifier
 from rugbot.params import Conv1DParams
 
-_P = Conv1DParams()   # the defaults live in rugbot/params.py
+_P = Conv1DParams()   # the defaults live in rugbot/params/
 
 
 class Conv1DNet(nn.Module):

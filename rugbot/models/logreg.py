@@ -16,7 +16,7 @@ import numpy as np
 from rugbot.params import LogRegParams
 from rugbot.windows import Windows
 
-_P = LogRegParams()   # the defaults live in rugbot/params.py
+_P = LogRegParams()   # the defaults live in rugbot/params/
 
 
 class LogRegClassifier:

@@ -17,7 +17,7 @@ from rugbot.engine.lstm import fused_lstm
 from rugbot.params import LSTM_KERNELS, LSTMParams
 from rugbot.train import TorchClassifier
 
-_P = LSTMParams()   # the defaults live in rugbot/params.py
+_P = LSTMParams()   # the defaults live in rugbot/params/
 POOLS = ("mean", "last")
 
 

@@ -24,7 +24,7 @@ from rugbot.engine.dropout import dropout_add, relu_dropout
 from rugbot.params import ATTENTIONS, TrainParams, TransformerParams, WindowParams
 from rugbot.train import TorchClassifier
 
-_P, _T, _W = TransformerParams(), TrainParams(), WindowParams().width   # the defaults live in rugbot/params.py
+_P, _T, _W = TransformerParams(), TrainParams(), WindowParams().width   # the defaults live in rugbot/params/
 
 
 class EncoderLayer(nn.Module):

@@ -1,0 +1,114 @@
+"""The analysis sections beside the models: the vision baselines (§2.5), notebook 09's beyond-the-paper
+measures and notebook 10's diagnostics of why ours differs."""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, field_validator
+
+from rugbot.params.base import _Section
+
+
+class VisionParams(_Section):
+    """Vision baselines (paper §2.5, Table 2 Group C). Weights are local: nothing is downloaded.
+
+    Frames are sampled deterministically from the labelled real (or surrogate) frames: evenly
+    strided over the train+val clips in (clip, frame) order; the fusion sample extends the probe
+    sample (or is an evenly strided subset of it), so the two share their SigLIP embeddings.
+    """
+
+    siglip_dir: str = Field("weights/siglip-base-patch16-224",
+                            description="local directory of google/siglip-base-patch16-224 (relative to the repo root)")
+    smolvlm_dir: str = Field("weights/SmolVLM2-256M-Video-Instruct",
+                             description="local directory of HuggingFaceTB/SmolVLM2-256M-Video-Instruct (relative to the repo root)")
+    probe_frames: int = Field(3500, ge=10, le=1_000_000, description="labelled real train+val frames for the SigLIP probes and the appearance baseline (paper: ~3.5K)")
+    fusion_frames: int = Field(3750, ge=10, le=1_000_000, description="labelled real train+val frames for fusion (paper: ~3.75K)")
+    eval_test: bool = Field(True, description="also score every head on test-clip frames (strided at the same rate), marked 'test'")
+    smolvlm_frames: int = Field(64, ge=1, le=100_000, description="frames of the zero-shot smoke test (paper: 64)")
+    smolvlm_split: Literal["train", "val", "test"] = Field("val", description="clips the smoke-test frames are strided from")
+    smolvlm_max_new_tokens: int = Field(12, ge=1, le=512, description="greedy decoding budget for one answer (a label name is a few tokens)")
+    batch_size: int = Field(32, ge=1, le=4096, description="frames per SigLIP forward pass (no effect on results)")
+    probe_C: float = Field(1.0, gt=0, le=1e6, description="linear probe / fusion LogisticRegression C (scikit-learn default)")
+    probe_max_iter: int = Field(1000, ge=1, le=100_000, description="lbfgs iterations of the linear probe / fusion head")
+    mlp_hidden: tuple[int, ...] = Field((256,), min_length=1, max_length=4,
+                                        description="hidden widths of the MLP head; (256,) = two weight layers")
+    mlp_max_iter: int = Field(300, ge=1, le=100_000, description="MLPClassifier Adam epochs")
+    balanced: bool = Field(True, description="class-balanced weights for every head (paper §2.1 weighted loss)")
+    hog_size: tuple[int, int] = Field((128, 96), description="appearance baseline: frames resized to (width, height) before HOG")
+
+    @field_validator("hog_size")
+    @classmethod
+    def _hog_size(cls, v):
+        if any(s < 16 or s > 2048 or s % 8 for s in v):
+            raise ValueError(f"width and height must be multiples of 8 in 16..2048 (HOG cells of 8 px), got {v}")
+        return v
+
+    @field_validator("mlp_hidden")
+    @classmethod
+    def _mlp_hidden(cls, v):
+        if any(h < 1 or h > 65536 for h in v):
+            raise ValueError(f"hidden widths must be in 1..65536, got {v}")
+        return v
+
+
+class SecondAnnotatorParams(_Section):
+    """A second, independent annotator of the surrogate clips (paper §5.4, limitation 2), marking the
+    same true boundaries as the first with its own bias and jitter. Recorded clips: a user's
+    ``<clip>.labels2.csv`` beside each video is read instead."""
+
+    delay_s: float = Field(0.20, ge=-2, le=2, description="boundaries marked late by a person's simple visual reaction "
+                                                          "time (~0.2 s: pressing a key when the next sub-action is seen "
+                                                          "to start, while the clip plays)")
+    jitter_sd_frames: float = Field(1.5, ge=0, le=50, description="sd of where that person's mark falls around the delay "
+                                                                  "(reaction times vary by ~50-75 ms, 1-1.5 frames at 20 fps)")
+
+
+class SecondDemonstratorParams(_Section):
+    """A second surrogate person (paper §5.4, limitation 1): the same choreography (rugbot/knot.py),
+    another style. Its clips are test clips only; the models are trained on the first person's."""
+
+    n_clips: int = Field(10, ge=1, le=1000, description="clips rendered (the first person's test split has 10)")
+    tempo: float = Field(1.3, gt=0.2, le=5, description="duration of every sub-action relative to the first person "
+                                                        "(a less practised weaver is slower)")
+    via_scatter: float = Field(0.8, ge=0, le=3, description="sd of the miss at each via point, as a fraction of its "
+                                                            "tolerance (first person: 0.5; less practised: less precise)")
+    hesitation_prob: float = Field(0.30, ge=0, le=1, description="chance a sub-action pauses at a via point (first: 0.15)")
+    redo_loop_prob: float = Field(0.12, ge=0, le=1, description="chance a loop misses its thread and is tied again (first: 0.06)")
+    handed: Literal["right", "left"] = Field("left", description="the hand that holds the hook: left mirrors the "
+                                                                 "direction of the handle (the path of the tip is the knot's)")
+
+
+class BeyondParams(_Section):
+    """Notebook 09, beyond the paper: segment metrics, FSM decoding, a second annotator and demonstrator."""
+
+    overlaps: tuple[float, ...] = Field((0.10, 0.25, 0.50), min_length=1, max_length=10,
+                                        description="IoU thresholds of the segmental F1@k (MS-TCN's 10, 25, 50 %)")
+    min_duration_quantile: float = Field(0.05, ge=0, le=0.5, description="FSM decoding: a class's minimum duration is "
+                                                                         "this quantile of its training segment lengths")
+    second_annotator: SecondAnnotatorParams = SecondAnnotatorParams()
+    second_demonstrator: SecondDemonstratorParams = SecondDemonstratorParams()
+
+    @field_validator("overlaps")
+    @classmethod
+    def _overlaps(cls, v):
+        if not all(0 < k <= 1 for k in v):
+            raise ValueError(f"overlaps must lie in (0, 1] (got {list(v)})")
+        return v
+
+
+class SensitivityParams(_Section):
+    """Notebook 10, why ours differs from the paper: the sizes of its diagnostics (rugbot.diagnostics).
+
+    The diagnostics' classifiers are gradient-boosted trees cross-validated with folds grouped by
+    clip (or episode); their sizes bound notebook 10's time, not what it measures."""
+
+    folds: int = Field(5, ge=2, le=20, description="folds, grouped by recording, of the diagnostics' classifiers")
+    max_iter: int = Field(200, ge=10, le=5000, description="boosting iterations of each diagnostic tree ensemble")
+    bootstrap: int = Field(200, ge=0, le=10_000, description="clip resamples for the diagnostics' 95% intervals")
+    pair_frames_per_class: int = Field(4000, ge=10, le=1_000_000, description="real frames of each class drawn for a "
+                                                                               "class pair's separability")
+    channel_frames: int = Field(20_000, ge=100, le=1_000_000, description="frames of each domain drawn for the channel "
+                                                                           "information table")
+    lstm_train_windows: int = Field(20_000, ge=500, le=10_000_000, description="training windows of each LSTM candidate "
+                                    "and of the stated LSTM it is compared with (mixed, first seed)")
+    workers: int = Field(2, ge=1, le=256, description="one-thread processes fitting the diagnostics' folds")
