@@ -71,6 +71,11 @@ tracking:                   # §3.2
   orientation_from_aruco: false
   workers: 2
 
+assumptions:                # what the data assume where the paper is silent; notebook 10 varies each (rugbot/sensitivity.py)
+  start_pair: cycle         # cycle: recording i starts its run of knots at pair i mod (n_pairs - knots + 1); an integer: always there
+  loops: mirrored           # mirrored: LOOP_L is LOOP_R's mirror image (the Ghiordes knot); same_turn: both wraps turn one way (not a knot)
+  tracker_noise_mm: 0.0     # extra Gaussian noise (sd per axis, mm) on each tracked hook position of a real clip
+
 windows:                    # §2.1, §3.4
   width: 11
 
@@ -152,5 +157,22 @@ sensitivity:                # notebook 10, why ours differs (rugbot/diagnostics.
   bootstrap: 200            # clip resamples for the 95% intervals
   pair_frames_per_class: 4000
   channel_frames: 20000     # frames of each domain for the channel table
-  lstm_train_windows: 20000 # each LSTM candidate, and the stated LSTM beside it (mixed, seed 0); bounds notebook 10's time
+  lstm_train_windows: 10000 # each LSTM candidate, and the stated LSTM beside it (mixed, seed 0); bounds notebook 10's time
   workers: 2
+  # the sensitivity grid: the baseline (assumptions above) and each variant on the same reduced data and runs
+  variants:
+    fixed_start:
+      start_pair: 2
+      why: every run of knots starts at pair 2 (the warp's middle for 3 knots on 8 pairs), as a demonstrator who always knots at one place on the frame; the paper does not say where its knots were tied
+    same_turn:
+      loops: same_turn
+      why: both wraps turned the same way round, so LOOP_L is no longer LOOP_R's mirror image; not a Ghiordes knot (its left tail would come up outside the left thread), a counterfactual path that measures what the loops' mirror symmetry alone costs
+    tracker_noise:
+      tracker_noise_mm: 2.0
+      why: a phone's compressed, rolling-shutter video tracked less precisely than the rendered clips; 2 mm sd per axis (about 3 px) added to each tracked position, about the tracker's own median error on the surrogate clips (figures/tracking_error.md), so roughly doubled
+  clips: 20                 # surrogate clips of each variant (the baseline's are the main run's clips 0-19)
+  split: {train: 12, val: 2, test: 6}
+  sim_episodes: 20          # 20 x ~950 frames: the real clips are a sixth of the mixed windows, so a capped run still sees ~1,400 of them
+  train_windows: 8000       # at most, per run of the grid (one seed)
+  models: [logreg_frame, logreg_window, transformer]
+  ablation_regimes: [mixed] # Table 3's single-group ablations trained in these regimes

@@ -43,3 +43,9 @@ sensitivity:
   pair_frames_per_class: 300
   channel_frames: 2000
   lstm_train_windows: 2000
+  clips: 3                  # quick: one clip a split (each variant renders its own three)
+  split: {train: 1, val: 1, test: 1}
+  sim_episodes: 2
+  train_windows: 2000
+  models: [logreg_frame, transformer]
+  ablation_regimes: []

@@ -64,7 +64,7 @@ same. Both run before any episode or clip is generated.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -74,6 +74,7 @@ from rugbot.taxonomy import SubAction
 from rugbot.warp import Warp
 
 FRAMES = ("pair", "next_pair", "workstation")
+LOOPS = ("mirrored", "same_turn")
 
 
 class ChoreographyError(RugbotError, ValueError):
@@ -127,6 +128,13 @@ class Knot:
     rest_v: float = -0.070               # 7 cm toward the weaver from the knot row: over the woven part, out of the way
     rest_w: float = 0.006                # the cradle holds the tip just above the thread plane
     lift_w: float = 0.040                # RESET first lifts off the row, clear of the pile
+    # How the two wraps turn (params assumptions.loops): mirrored, as the Ghiordes knot ties them -- the
+    # right tail goes down outside the right thread, under it and up between the threads, the left tail the
+    # same on the left, so both tails come up between the pair's threads. same_turn turns LOOP_L the way
+    # LOOP_R turns (down between the threads, under the left thread, up outside it): its tail then comes up
+    # outside the pair, which is not a Ghiordes knot; it is a counterfactual path for notebook 10, the
+    # cleanest test of what the mirror symmetry alone costs a classifier.
+    loops: str = "mirrored"
 
     def key(self, warp: WarpParams) -> str:
         """Stable hash of every point of every sub-action on ``warp`` (caches of both domains key on it)."""
@@ -154,17 +162,24 @@ class Knot:
             s = 1 if a == SubAction.LOOP_R else -1
             xt, v0 = s * g2, self.loop_v
             side = "right" if s > 0 else "left"
+            # the wrap's turning sense: the Ghiordes knot's two wraps are mirror images (both tails come up
+            # between the threads); same_turn turns LOOP_L like LOOP_R (its tail comes up outside the thread)
+            turn = s if self.loops == "mirrored" else 1
+            down, up = ((f"down outside the {side} thread", "up between the threads") if turn == s else
+                        ("down between the threads", f"up outside the {side} thread"))
             return (
                 Via("in from the pair centre", 0.12, 0.0, v0 + 0.004, 0.010, 0.004,
                     "start the wrap from between the threads, carrying the yarn"),
                 Via(f"over the {side} thread", 0.28, xt, v0, self.loop_over_w, 0.003,
                     "over the thread: within 3 mm or the yarn does not go around it"),
-                Via(f"down outside the {side} thread", 0.42, xt + s * self.loop_out, v0 - 0.001, 0.0, 0.003,
-                    "down its outside, clear of the thread by the hook's radius"),
+                Via(down, 0.42, xt + turn * self.loop_out, v0 - 0.001, 0.0, 0.003,
+                    "down its outside, clear of the thread by the hook's radius" if turn == s else
+                    "down its inner side, between the threads, clear of the thread by the hook's radius"),
                 Via(f"under the {side} thread", 0.56, xt, v0 - 0.002, self.loop_under_w, 0.003,
                     "under it: the barb turns the yarn around the thread"),
-                Via("up between the threads", 0.70, xt - s * self.loop_in, v0 - 0.003, 0.0, 0.003,
-                    "up between the pair's two threads, not past the centre (the other thread is 5 mm beyond)"),
+                Via(up, 0.70, xt - turn * self.loop_in, v0 - 0.003, 0.0, 0.003,
+                    "up between the pair's two threads, not past the centre (the other thread is 5 mm beyond)" if turn == s else
+                    "up its other side, outside the pair: the tail is left outside the thread (not a Ghiordes knot)"),
                 Via(f"over the {side} thread again", 0.84, xt, v0 - 0.004, self.loop_over_w, 0.003,
                     "over again: the wrap is closed"),
                 Via("out to the pair centre", 1.00, 0.0, v0 - 0.004, 0.012, 0.004,
@@ -230,6 +245,8 @@ class Knot:
     def check(self, warp: WarpParams) -> None:
         """Refuse a choreography that cannot be executed on this warp (one line naming the sub-action and point)."""
         w = Warp(warp)
+        if self.loops not in LOOPS:
+            raise ChoreographyError(f"knot: loops {self.loops!r} (allowed: {', '.join(LOOPS)})")
         for a in SubAction:
             vs = self.vias(a, warp)
             last = 0.0
@@ -269,17 +286,28 @@ class Knot:
 KNOT = Knot()
 
 
-def start_pair(index: int, n_pairs: int, n_knots: int) -> int:
+def start_pair(index: int, n_pairs: int, n_knots: int, fixed: int | str = "cycle") -> int:
     """The first pair of recording ``index``'s run of ``n_knots`` consecutive knots.
 
-    Recordings cycle through the start pairs that leave room for the run, in turn (a balanced
-    plan: the demonstrator, or the script, covers the warp evenly): recording i starts at pair
-    i mod (n_pairs - n_knots + 1). Over the recordings every start is equally common, and the
-    real split's 50 clips cannot all fall at one end of the warp by chance.
+    ``cycle`` (params ``assumptions.start_pair``, the default): recordings cycle through the start
+    pairs that leave room for the run, in turn (a balanced plan: the demonstrator, or the script,
+    covers the warp evenly): recording i starts at pair i mod (n_pairs - n_knots + 1). Over the
+    recordings every start is equally common, and the real split's 50 clips cannot all fall at one
+    end of the warp by chance. An integer: every recording starts there (one place on the frame).
     """
     if not 1 <= n_knots <= n_pairs:
         raise ChoreographyError(f"knot: a run of {n_knots} knots does not fit on {n_pairs} pairs")
+    if fixed != "cycle":
+        if not 0 <= int(fixed) <= n_pairs - n_knots:
+            raise ChoreographyError(f"knot: start pair {fixed} leaves no room for {n_knots} knots on {n_pairs} pairs")
+        return int(fixed)
     return int(index) % (n_pairs - n_knots + 1)
+
+
+def knot_of(params) -> Knot:
+    """The knot both performers tie under ``params.assumptions`` (:data:`KNOT` at the defaults)."""
+    loops = params.assumptions.loops
+    return KNOT if loops == KNOT.loops else replace(KNOT, loops=loops)
 
 
 def path_length_m(action: SubAction, warp: WarpParams, knot: Knot = KNOT, pair: int = 1) -> float:

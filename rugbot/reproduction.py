@@ -128,6 +128,9 @@ CAN_TELL = [
     "disagreement is evidence about where the information sits, not proof of the cause.",
     "- It is not a search for settings that make the paper's numbers come true: the surrogate's parameters are set from "
     "the task, and no default moves because another value agrees better with the paper.",
+    "- Which verdicts rest on what the surrogate assumes (where the knots are tied, mirrored loops, the tracker's noise) "
+    "is measured on a reduced grid at the end (notebook 10, `rugbot.sensitivity`): there a claim is robust, "
+    "assumption-dependent, or fails under every variant tried.",
     "",
 ]
 
@@ -162,6 +165,7 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
         "",
         to_markdown(c),
         *beyond_section(out_dir),
+        *sensitivity_section(params, out_dir, c),
     ]
     return write_text(Path(out_dir) / "REPRODUCTION.md", "\n".join(text))
 
@@ -181,3 +185,37 @@ def beyond_section(out_dir) -> list[str]:
               "demonstrator, one annotator), measured on the same stored runs. Tables: " +
               ", ".join(f"`{n}.md`" + ("" if t[n] is not None else " (not written)") for n in BEYOND_TABLES) + ".", ""]
     return lines + [f"- {x}" for x in findings(t["segments"], t["temporal_decoding"], t["annotators"], t["demonstrators"])]
+
+
+def sensitivity_section(params: Params, out_dir, claims_table: pd.DataFrame | None = None) -> list[str]:
+    """The closing summary: each claim the sensitivity grid judged, robust / assumption-dependent /
+    failing everywhere, read from notebook 10's ``sensitivity_long`` table (none: not run); a claim
+    whose grid baseline disagrees with ``claims_table`` (the full run's verdicts) is listed apart."""
+    from rugbot import sensitivity as S
+
+    lines = ["", "## Robust, assumption-dependent, or failing everywhere (notebook 10)", ""]
+    path = Path(out_dir) / "sensitivity_long.csv"
+    if not path.exists():
+        return lines + ["Not run (notebook 10 writes `sensitivity` and `sensitivity_long`)."]
+    long = pd.read_csv(path, dtype=str).fillna("")
+    table, flips = S.wide(long), S.flips(long)
+    sp = params.sensitivity
+    names = [n for n in dict.fromkeys(long["variant"]) if n != S.BASELINE]
+    lines += [f"Each claim that the reduced grid judges, under the baseline (the assumptions as they stand) and under "
+              f"{len(names)} variant(s), by the rule above with one seed: {sp.clips} surrogate clips "
+              f"({sp.split.train}/{sp.split.val}/{sp.split.test}), {sp.sim_episodes} episodes, at most "
+              f"{sp.train_windows:,} training windows a run. The grid is smaller than the run above, so its baseline "
+              "verdicts can differ from the table's: those claims are listed apart, since there the grid cannot speak for "
+              "the full run. Elsewhere a row shows whether an assumption moves a verdict. Per variant and claim, with "
+              "the numbers: `sensitivity.md`.", "",
+              "Variants: " + "; ".join(f"**{n}** ({v.why})" if (v := sp.variants.get(n)) else f"**{n}**" for n in names)
+              + ".", ""]
+    full = None if claims_table is None else {(r.section, r.claim): r.holds for r in claims_table.itertuples(index=False)}
+    for cat, claims in S.summary(table, full).items():
+        lines.append(f"- **{cat}** ({len(claims)}): " + ("; ".join(claims) if claims else "none") + ".")
+    if len(flips):
+        lines += ["", "Verdicts that an assumption moves (baseline → variant):", ""]
+        lines += [f"- {r.section}: {r.claim} — under **{r.variant}**: {r.baseline} → {r.varied}" for r in flips.itertuples(index=False)]
+    else:
+        lines += ["", "No variant moves a verdict of the grid's baseline."]
+    return lines

@@ -3,6 +3,7 @@ import json
 import re
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from rugbot import params, runner
@@ -83,6 +84,24 @@ def test_every_claim_that_does_not_hold_says_why(quick_paper, quick_cache, monke
         assert (quick_paper / f"{name}.csv").stat().st_size > 50, name
     report = (quick_paper / "REPRODUCTION.md").read_text()
     assert "## What this report can and cannot tell" in report and "| criterion | why |" in report
+
+
+def test_notebook_10_judges_every_variant_and_the_report_closes_with_the_summary(quick_paper):
+    """The sensitivity grid at quick scale: the baseline and each variant judged, a category per claim,
+    the flips written, and REPRODUCTION.md's closing robust / assumption-dependent / fails-everywhere summary."""
+    from rugbot import sensitivity
+    p = params.load("quick")
+    long = pd.read_csv(quick_paper / "sensitivity_long.csv")
+    assert list(dict.fromkeys(long["variant"])) == ["baseline", *p.sensitivity.variants]
+    assert long.groupby("variant").size().nunique() == 1                 # every variant judged the same claims
+    table = pd.read_csv(quick_paper / "sensitivity.csv")
+    assert set(table["category"]) <= {sensitivity.ROBUST, sensitivity.DEPENDENT, sensitivity.FAILS, "not judged"}
+    assert len(table) == long["claim"].nunique() and (quick_paper / "sensitivity.png").stat().st_size > 10_000
+    assert (quick_paper / "sensitivity_flips.csv").exists()
+    report = (quick_paper / "REPRODUCTION.md").read_text()
+    tail = report[report.index("## Robust, assumption-dependent, or failing everywhere (notebook 10)"):]
+    assert all(f"- **{c}** (" in tail for c in (sensitivity.ROBUST, sensitivity.DEPENDENT, sensitivity.FAILS))
+    assert all(f"**{v}** (" in tail for v in p.sensitivity.variants)
 
 
 def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):

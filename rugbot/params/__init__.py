@@ -8,7 +8,7 @@ and what is allowed, e.g.::
 
 Each section is its own pydantic model; sections are owned by the part of ``rugbot`` that
 reads them (``sim`` by :mod:`rugbot.sim`, ``tracking`` by :mod:`rugbot.tracking`, ...). One module
-a job: :mod:`~rugbot.params.data` (warp, sim, recordings, tracking), :mod:`~rugbot.params.learning`
+a job: :mod:`~rugbot.params.data` (warp, sim, recordings, tracking, the data's assumptions), :mod:`~rugbot.params.learning`
 (windows, training, models, experiments), :mod:`~rugbot.params.analysis` (vision, notebooks 09-10),
 :mod:`~rugbot.params.files` (YAML, base files, overrides, one-line errors); this module holds the
 whole :class:`Params` and :func:`load`.
@@ -23,9 +23,9 @@ from typing import Any
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from rugbot.params.analysis import (BeyondParams, SecondAnnotatorParams, SecondDemonstratorParams, SensitivityParams,
-                                    VisionParams)
+                                    VariantParams, VisionParams)
 from rugbot.params.base import PARAMS_DIR, PROFILES, REPO_ROOT, ParamsError, _Section, stable_hash
-from rugbot.params.data import (ARUCO_DICTIONARIES, RecordingsParams, SimDurations, SimParams, SplitParams,
+from rugbot.params.data import (ARUCO_DICTIONARIES, AssumptionParams, RecordingsParams, SimDurations, SimParams, SplitParams,
                                 SurrogateParams, TrackingParams, WarpParams)
 from rugbot.params.files import _find, _one_line, _read_raw, apply_overrides
 from rugbot.params.learning import (ATTENTIONS, DEVICES, FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM, LSTM_KERNELS, MODELS,
@@ -35,12 +35,12 @@ from rugbot.params.learning import (ATTENTIONS, DEVICES, FUSED_MAX_FRAMES, FUSED
 
 
 # the package's surface: every section's class and the names other modules read from ``rugbot.params``
-__all__ = ["ARUCO_DICTIONARIES", "ATTENTIONS", "Attention", "BeyondParams", "Conv1DParams", "DEVICES", "Device",
+__all__ = ["ARUCO_DICTIONARIES", "ATTENTIONS", "AssumptionParams", "Attention", "BeyondParams", "Conv1DParams", "DEVICES", "Device",
            "DropoutMasks", "ExperimentParams", "FUSED_MAX_FRAMES", "FUSED_MAX_HEAD_DIM", "LSTMParams", "LSTM_KERNELS",
            "LogRegParams", "LstmKernel", "MODELS", "ModelParams", "NEURAL_MODELS", "PARAMS_DIR", "PROFILES", "Params",
            "ParamsError", "Precision", "REGIMES", "REPO_ROOT", "RecordingsParams", "SPEED_OPTIONS", "SecondAnnotatorParams",
            "SecondDemonstratorParams", "SensitivityParams", "SimDurations", "SimParams", "SplitParams", "SurrogateParams",
-           "TrackingParams", "TrainParams", "TransformerParams", "VisionParams", "WEIGHTS", "WarpParams", "Weights",
+           "TrackingParams", "TrainParams", "TransformerParams", "VariantParams", "VisionParams", "WEIGHTS", "WarpParams", "Weights",
            "WindowParams", "apply_overrides", "faithful_train", "load", "stable_hash"]
 
 
@@ -51,6 +51,7 @@ class Params(_Section):
     sim: SimParams = SimParams()
     recordings: RecordingsParams = RecordingsParams()
     tracking: TrackingParams = TrackingParams()
+    assumptions: AssumptionParams = AssumptionParams()
     windows: WindowParams = WindowParams()
     train: TrainParams = TrainParams()
     models: ModelParams = ModelParams()
@@ -77,6 +78,10 @@ class Params(_Section):
         if self.sim.knots_per_episode > self.warp.n_pairs:
             raise ValueError(f"sim.knots_per_episode ({self.sim.knots_per_episode}) exceeds warp.n_pairs "
                              f"({self.warp.n_pairs}): an episode ties its knots on consecutive pairs of one row")
+        n, k = self.warp.n_pairs, self.sim.knots_per_episode
+        self.assumptions.check_start(n, k)
+        for name, var in self.sensitivity.variants.items():
+            self.variant_assumptions(name).check_start(n, k, f"sensitivity.variants.{name}.start_pair")
         if self.train.attention == "fused":
             head = self.models.transformer.d_model // self.models.transformer.heads
             if self.windows.width > FUSED_MAX_FRAMES or head > FUSED_MAX_HEAD_DIM:
@@ -84,6 +89,15 @@ class Params(_Section):
                                  f"models.transformer.d_model / heads <= {FUSED_MAX_HEAD_DIM} (got {self.windows.width} "
                                  f"and {head}); use matmul")
         return self
+
+    def variant_assumptions(self, name: str) -> AssumptionParams:
+        """``assumptions`` with sensitivity variant ``name``'s changes ("baseline": as they stand)."""
+        if name == "baseline":
+            return self.assumptions
+        if name not in self.sensitivity.variants:
+            raise ParamsError(f"sensitivity.variants: no variant {name!r} (defined: "
+                              f"{', '.join(self.sensitivity.variants) or 'none'})")
+        return self.assumptions.model_copy(update=self.sensitivity.variants[name].changes())
 
     def hash(self) -> str:
         """Stable hash of every value (used in the run record)."""

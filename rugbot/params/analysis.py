@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field, field_validator
+import re
+
+from pydantic import Field, field_validator, model_validator
 
 from rugbot.params.base import _Section
+from rugbot.params.data import Loops, SplitParams, StartPair
 
 
 class VisionParams(_Section):
@@ -96,11 +99,47 @@ class BeyondParams(_Section):
         return v
 
 
+class VariantParams(_Section):
+    """One variant of notebook 10's sensitivity grid: the assumptions it changes (``assumptions``'
+    fields; the ones left out keep their value) and why a reader should care (:mod:`rugbot.sensitivity`)."""
+
+    start_pair: StartPair | None = None
+    loops: Loops | None = None
+    tracker_noise_mm: float | None = Field(None, ge=0, le=50)
+    why: str = Field(min_length=10, description="the variant's physical or procedural reason (printed beside its verdicts)")
+
+    def changes(self) -> dict:
+        """The assumptions this variant sets."""
+        return {k: v for k, v in self.model_dump().items() if k != "why" and v is not None}
+
+
+VARIANTS = {
+    "fixed_start": VariantParams(
+        start_pair=2, why="every run of knots starts at pair 2 (the warp's middle for 3 knots on 8 pairs), as a demonstrator "
+                          "who always knots at one place on the frame; the paper does not say where its knots were tied"),
+    "same_turn": VariantParams(
+        loops="same_turn", why="both wraps turned the same way round, so LOOP_L is no longer LOOP_R's mirror image; not a "
+                               "Ghiordes knot (its left tail would come up outside the left thread): a counterfactual path "
+                               "that measures what the loops' mirror symmetry alone costs"),
+    "tracker_noise": VariantParams(
+        tracker_noise_mm=2.0, why="a phone's compressed, rolling-shutter video tracked less precisely than the rendered "
+                                  "clips: 2 mm sd per axis (about 3 px) added to each tracked position, about the tracker's "
+                                  "own median error on the surrogate clips (figures/tracking_error.md), so roughly doubled"),
+}
+GRID_MODELS = ("logreg_frame", "logreg_window", "transformer")
+KNOWN_GRID_MODELS = ("logreg_frame", "logreg_window", "lstm", "conv1d", "transformer")
+
+
 class SensitivityParams(_Section):
-    """Notebook 10, why ours differs from the paper: the sizes of its diagnostics (rugbot.diagnostics).
+    """Notebook 10, why ours differs from the paper: the sizes of its diagnostics (rugbot.diagnostics)
+    and the sensitivity grid (rugbot.sensitivity).
 
     The diagnostics' classifiers are gradient-boosted trees cross-validated with folds grouped by
-    clip (or episode); their sizes bound notebook 10's time, not what it measures."""
+    clip (or episode); their sizes bound notebook 10's time, not what it measures. The grid runs
+    the baseline (``assumptions`` as they stand) and every variant on the same reduced data:
+    ``clips`` surrogate clips (clip i is the same clip at every count, so the baseline's are the
+    main run's first ones), ``sim_episodes`` episodes, at most ``train_windows`` training windows
+    a run, one seed, the models of ``models`` and Table 3's ablations in ``ablation_regimes``."""
 
     folds: int = Field(5, ge=2, le=20, description="folds, grouped by recording, of the diagnostics' classifiers")
     max_iter: int = Field(200, ge=10, le=5000, description="boosting iterations of each diagnostic tree ensemble")
@@ -112,3 +151,42 @@ class SensitivityParams(_Section):
     lstm_train_windows: int = Field(20_000, ge=500, le=10_000_000, description="training windows of each LSTM candidate "
                                     "and of the stated LSTM it is compared with (mixed, first seed)")
     workers: int = Field(2, ge=1, le=256, description="one-thread processes fitting the diagnostics' folds")
+    variants: dict[str, VariantParams] = Field(default_factory=lambda: dict(VARIANTS),
+                                               description="name -> the assumptions it changes and why; {} = no grid")
+    clips: int = Field(20, ge=3, le=10_000, description="surrogate clips of each variant (the baseline's are the main "
+                                                        "run's first ones; each variant renders its own)")
+    split: SplitParams = Field(SplitParams(train=12, val=2, test=6), description="the grid's clip split (name order)")
+    sim_episodes: int = Field(20, ge=1, le=100_000, description="simulated episodes of each variant")
+    train_windows: int = Field(8_000, ge=500, le=10_000_000, description="training windows of each run of the grid (at most)")
+    models: tuple[str, ...] = Field(GRID_MODELS, min_length=1, description="Table 2's models the grid trains (mixed); "
+                                    "the Transformer is every other section's model")
+    ablation_regimes: tuple[Literal["mixed", "real_only"], ...] = Field(("mixed",), description="regimes whose Table 3 "
+                                                                        "single-group ablations the grid trains (() = none)")
+
+    @field_validator("variants")
+    @classmethod
+    def _variant_names(cls, v):
+        for name, var in v.items():
+            if not re.fullmatch(r"[a-z][a-z0-9_]{0,31}", name) or name == "baseline":
+                raise ValueError(f"variant {name!r}: a name of lower-case letters, digits and '_' other than 'baseline' "
+                                 "(the grid's row of the assumptions as they stand)")
+            if not var.changes():
+                raise ValueError(f"variant {name!r} changes no assumption (set start_pair, loops or tracker_noise_mm)")
+        return v
+
+    @field_validator("models")
+    @classmethod
+    def _grid_models(cls, v):
+        bad = [m for m in v if m not in KNOWN_GRID_MODELS]
+        if bad:
+            raise ValueError(f"unknown model(s) {bad} (allowed: {', '.join(KNOWN_GRID_MODELS)})")
+        if "transformer" not in v:
+            raise ValueError("must include transformer (Tables 3 and 4 and Figure 6 read it)")
+        return v
+
+    @model_validator(mode="after")
+    def _split_adds_up(self):
+        s = self.split
+        if s.train + s.val + s.test != self.clips:
+            raise ValueError(f"split.train + split.val + split.test ({s.train}+{s.val}+{s.test}) must equal clips ({self.clips})")
+        return self

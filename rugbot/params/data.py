@@ -2,7 +2,7 @@
 the tracker (paper §3.2, §3.3), read by :mod:`rugbot.sim`, :mod:`rugbot.recordings` and :mod:`rugbot.tracking`."""
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -149,6 +149,47 @@ class RecordingsParams(_Section):
             if dup:
                 raise ValueError(f"clip(s) {dup} listed in more than one split")
         return self
+
+
+StartPair = Literal["cycle"] | Annotated[int, Field(ge=0, le=63)]
+Loops = Literal["mirrored", "same_turn"]
+
+
+class AssumptionParams(_Section):
+    """What both performers' data assume where the paper is silent (notebook 10 varies each one,
+    :mod:`rugbot.sensitivity`; the defaults are the companion's behaviour, each with its reason).
+
+    * ``start_pair`` -- where a recording's run of knots starts: ``cycle`` (recording i at pair
+      i mod (n_pairs - knots + 1), :func:`rugbot.knot.start_pair`: the warp covered evenly) or one
+      pair for every recording (a demonstrator who always knots at the same place on the frame).
+      The paper does not say where its knots were tied.
+    * ``loops`` -- ``mirrored`` (LOOP_L is LOOP_R mirrored across the pair's centre: the two tails
+      of a Ghiordes knot both come up between the pair's threads) or ``same_turn`` (both wraps
+      turn the same way round, so the left tail comes up outside its thread: not a Ghiordes knot,
+      a counterfactual path that shows what the mirror symmetry alone costs; :class:`rugbot.knot.Knot`).
+    * ``tracker_noise_mm`` -- Gaussian noise (sd per axis, mm at the warp) added to every tracked
+      hook position of a real clip before its features are computed: the surrogate's rendered
+      video is cleaner than a phone's (no compression, no rolling shutter, steady light), so the
+      tracker's own error here is a lower bound of a real one's.
+    """
+
+    start_pair: StartPair = Field("cycle", description="cycle: recordings cycle over the start pairs; an integer: every "
+                                                       "recording (and episode) starts its run of knots at that pair")
+    loops: Loops = Field("mirrored", description="mirrored: the Ghiordes knot's two wraps; same_turn: both wraps turned "
+                                                 "the same way (a counterfactual, not a Ghiordes knot)")
+    tracker_noise_mm: float = Field(0.0, ge=0, le=50, description="sd of Gaussian noise (mm, per axis) added to each "
+                                                                  "tracked hook position before the real features")
+
+    def changed(self, *names: str) -> dict:
+        """The fields among ``names`` that differ from the defaults (what a cache key adds: {} at the defaults)."""
+        d = AssumptionParams()
+        return {n: getattr(self, n) for n in names if getattr(self, n) != getattr(d, n)}
+
+    def check_start(self, n_pairs: int, n_knots: int, key: str = "assumptions.start_pair") -> None:
+        """A fixed start pair must leave room for the run of knots (one line naming ``key``)."""
+        if self.start_pair != "cycle" and self.start_pair > n_pairs - n_knots:
+            raise ValueError(f"{key}: pair {self.start_pair} leaves no room for a run of {n_knots} knots on {n_pairs} "
+                             f"pairs (allowed: cycle or 0..{n_pairs - n_knots})")
 
 
 ARUCO_DICTIONARIES = ("DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50", "DICT_ARUCO_ORIGINAL")

@@ -6,7 +6,7 @@ import json
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args, get_origin
 
 import yaml
 from pydantic import ValidationError
@@ -14,18 +14,34 @@ from pydantic import ValidationError
 from rugbot.params.base import PARAMS_DIR, PROFILES, REPO_ROOT, ParamsError
 
 
+_BRANCH = re.compile(r"literal\[.*\]|constrained-\w+|int|str|float|bool|none")   # pydantic's tags of a union's branches
+
+
 def _one_line(path: str, err: ValidationError, root) -> str:
     """One line: the file, the key path, what is wrong; an unknown key lists the keys its section allows
     (``root``: the top-level model the key path starts from)."""
-    e = err.errors()[0]
-    loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    errors = err.errors()
+    e = errors[0]
+    # a value of a union (``cycle`` or an integer) fails once per branch, each loc ending in the branch's tag
+    branch = lambda loc: tuple(str(p) for p in loc if not _BRANCH.fullmatch(str(p)))   # noqa: E731
+    same = [x for x in errors if branch(x["loc"]) == branch(e["loc"])]
+    loc = ".".join(branch(e["loc"])) or "(top level)"
     msg = e["msg"].removeprefix("Value error, ")
+    if len(same) > 1 and len(branch(e["loc"])) < len(e["loc"]):
+        msg = "; or ".join(x["msg"].removeprefix("Value error, ") for x in same)
+        errors = [e] + [x for x in errors if x not in same]
     if e["type"] == "extra_forbidden":
         parent = e["loc"][:-1]
-        model = root
+        model, entry = root, False
         for p in parent:
+            if entry:                                         # the name of a mapping's entry: its model stays
+                entry = False
+                continue
             f = model.model_fields.get(str(p))
-            model = f.annotation if f is not None and isinstance(f.annotation, type) else None
+            ann = f.annotation if f is not None else None
+            if get_origin(ann) is dict:                       # a mapping of named entries (sensitivity.variants)
+                ann, entry = get_args(ann)[1], True
+            model = ann if isinstance(ann, type) else None
             if model is None:
                 break
         allowed = ", ".join(model.model_fields) if model is not None else "see rugbot/params/"
@@ -36,7 +52,7 @@ def _one_line(path: str, err: ValidationError, root) -> str:
         got = e.get("input")
         if not isinstance(got, (dict, list)) and "got" not in msg:
             msg = f"{msg} (got {got!r})"
-    extra = f" ({len(err.errors()) - 1} more)" if len(err.errors()) > 1 else ""
+    extra = f" ({len(errors) - 1} more)" if len(errors) > 1 else ""
     return f"{path}: {loc}: {msg}{extra}"
 
 

@@ -61,7 +61,7 @@ def clip_jobs(p: Params) -> list[dict]:
         from rugbot.recordings import surrogate
         from rugbot.tracking import write_calibration
         try:                                  # a choreography the person cannot tie stops here, before any clip
-            knot.KNOT.check(p.warp)
+            knot.knot_of(p).check(p.warp)
         except knot.ChoreographyError as e:
             raise RecordingsError(f"surrogate: {e}") from None
         d = cache_dir("surrogate", surrogate.surrogate_key(p))

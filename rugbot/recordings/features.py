@@ -30,6 +30,16 @@ def features_from_track(track: pd.DataFrame, warp: Warp) -> np.ndarray:
     return f
 
 
+def with_tracker_noise(track: pd.DataFrame, sd_mm: float, warp: Warp, rng: np.random.Generator) -> pd.DataFrame:
+    """``track`` with Gaussian noise of ``sd_mm`` (per axis, mm at the warp) on every tracked position
+    (params ``assumptions.tracker_noise_mm``; frames the tracker missed stay missing)."""
+    out = track.copy()
+    for col, size_m in (("x", warp.p.frame_width_m), ("y", warp.p.frame_height_m)):
+        v = out[col].astype(float).to_numpy()
+        out[col] = v + rng.normal(0.0, sd_mm / 1000.0 / size_m, len(v))   # NaN + noise stays NaN
+    return out
+
+
 def features_with_orientation(track: pd.DataFrame, warp: Warp) -> np.ndarray:
     """Option (not in the paper): hook_dx, hook_dy from the ArUco pose (tip-to-handle, image), held between detections."""
     f = features_from_track(track, warp)

@@ -1,6 +1,7 @@
 """The real-domain frame table (domain "real"): features and labels of every usable clip, cached.
 
-The table is keyed by the warp, the orientation option and, per clip, its name, source, split,
+The table is keyed by the warp, the orientation option, the tracker noise added (params
+``assumptions.tracker_noise_mm``, only when it is not 0) and, per clip, its name, source, split,
 track cache entry and boundary file's content; it is validated like the synthetic one
 (:func:`rugbot.features.validate_frame_table`) and sealed.
 """
@@ -15,7 +16,7 @@ from rugbot.cache import atomic_path, cache_dir, data_stage, file_sha256, read_p
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
 from rugbot.params import Params, stable_hash
 from rugbot.recordings.catalogue import RecordingsError
-from rugbot.recordings.features import features_from_track, features_with_orientation
+from rugbot.recordings.features import features_from_track, features_with_orientation, with_tracker_noise
 from rugbot.recordings.labels import frame_labels, read_boundaries
 from rugbot.recordings.tracked import TRACKER_VERSION, clips
 from rugbot.warp import Warp
@@ -27,7 +28,7 @@ def dataset(params: Params, progress: bool = True) -> pd.DataFrame:
     cl = clips(p, progress=progress)
     use = cl[~cl["excluded"]]
     key = stable_hash({"v": TRACKER_VERSION, "warp": p.warp.model_dump(mode="json"),
-                       "orient": p.tracking.orientation_from_aruco,
+                       "orient": p.tracking.orientation_from_aruco, **p.assumptions.changed("tracker_noise_mm"),
                        "clips": [[r.clip, r.source, r.split, Path(r.track).name, file_sha256(r.labels, 16)]
                                  for r in use.itertuples()]})
     path = cache_dir("real") / f"frames-{key}.parquet"
@@ -45,6 +46,9 @@ def build_frame_table(p: Params, use: pd.DataFrame, cl: pd.DataFrame, path: Path
     parts = []
     for r in use.itertuples():
         tr = pd.read_parquet(r.track)
+        if p.assumptions.tracker_noise_mm > 0:
+            rng = np.random.default_rng(int(stable_hash([p.seed, r.clip, "tracker_noise"]), 16))
+            tr = with_tracker_noise(tr, p.assumptions.tracker_noise_mm, warp, rng)
         lab = frame_labels(read_boundaries(r.labels, n_frames=len(tr), clip=r.clip, fsm="ignore"))   # warned at clips()
         f = (features_with_orientation if p.tracking.orientation_from_aruco else features_from_track)(tr, warp)
         d = pd.DataFrame(f, columns=list(FEATURE_NAMES))

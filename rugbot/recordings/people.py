@@ -38,7 +38,7 @@ def second_demonstrator(params: Params, progress: bool = True) -> tuple[pd.DataF
     surr = p.recordings.surrogate.model_copy(update={"hesitation_prob": sd.hesitation_prob, "redo_loop_prob": sd.redo_loop_prob})
     pb = p.model_copy(update={"recordings": p.recordings.model_copy(update={"surrogate": surr})})
     human = second_human(sd)
-    knot.KNOT.check(p.warp)
+    knot.knot_of(p).check(p.warp)
     key = stable_hash({"second": surrogate.surrogate_key(pb, human), "n": sd.n_clips})
     d = cache_dir("surrogate", key)
     calib = d / "calibration.json"

@@ -31,7 +31,7 @@ import pandas as pd
 from scipy.interpolate import CubicSpline, PchipInterpolator
 
 from rugbot.features import FEATURE_NAMES, group_columns
-from rugbot.knot import KNOT, Knot, start_pair
+from rugbot.knot import Knot, knot_of, start_pair
 from rugbot.params import Params
 from rugbot.sequences import runs_of
 from rugbot.sim import scene as scene_mod
@@ -55,10 +55,11 @@ class Context:
     """Everything an episode needs that does not change between episodes (one per process)."""
 
     params: Params
-    knot: Knot = KNOT       # the choreography the robot executes (rugbot.knot)
+    knot: Knot | None = None   # the choreography the robot executes (None: rugbot.knot.knot_of(params))
 
     def __post_init__(self):
         s = self.params.sim
+        self.knot = self.knot or knot_of(self.params)
         self.scene = scene_mod.build(self.params)
         self.data = mujoco.MjData(self.scene.model)
         self.steps_per_frame = int(round(1.0 / (s.fps * s.timestep)))
@@ -111,7 +112,7 @@ def plan(params: Params, rng: np.random.Generator, index: int = 0) -> tuple[int,
     k = s.knots_per_episode
     if k > n_pairs:
         raise ValueError(f"sim.knots_per_episode ({k}) exceeds warp.n_pairs ({n_pairs}): one row has only {n_pairs} knots")
-    start = start_pair(index, n_pairs, k)
+    start = start_pair(index, n_pairs, k, params.assumptions.start_pair)
     segs, pair = [], start
     for label in row_sequence(k):
         base = getattr(s.durations_s, DURATION_KEYS[label])

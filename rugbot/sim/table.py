@@ -20,7 +20,7 @@ import pandas as pd
 from rugbot.errors import RugbotError
 from rugbot.cache import atomic_path, cache_dir, data_stage, read_parquet_checked, seal
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, validate_frame_table
-from rugbot.knot import KNOT, ChoreographyError
+from rugbot.knot import ChoreographyError, knot_of
 from rugbot.params import Params, stable_hash
 from rugbot.sequences import runs_of
 from rugbot.taxonomy import NAMES
@@ -39,8 +39,9 @@ def cache_key(params: Params) -> str:
     sim = params.sim.model_dump(mode="json")
     for k in _NOT_IN_KEY:
         sim.pop(k)
+    changed = params.assumptions.changed("start_pair")     # the knot's key covers assumptions.loops
     return stable_hash({"sim": sim, "warp": params.warp.model_dump(mode="json"), "seed": params.seed, "code": CODE_VERSION,
-                        "knot": KNOT.key(params.warp)})
+                        "knot": knot_of(params).key(params.warp), **({"assumptions": changed} if changed else {})})
 
 
 def paths(params: Params) -> tuple[Path, Path]:
@@ -84,7 +85,7 @@ def episode_id(index: int) -> str:
 
 
 # --- driver side -----------------------------------------------------------------------------
-def check_choreography(params: Params, knot=KNOT) -> None:
+def check_choreography(params: Params, knot=None) -> None:
     """Before any episode: every point of the knot inside the warp box and in the arm's reach at every pair.
 
     Raises :class:`SimDatasetError` with one line naming the sub-action and the point.
@@ -93,7 +94,7 @@ def check_choreography(params: Params, knot=KNOT) -> None:
     from rugbot.sim.ik import IKError
 
     try:
-        Context(params, knot=knot).lib.check_reach()
+        Context(params, knot=knot or knot_of(params)).lib.check_reach()
     except (IKError, ChoreographyError) as e:
         raise SimDatasetError(f"sim: the choreography cannot be executed by the SO-101: {e}") from None
 

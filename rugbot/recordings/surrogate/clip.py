@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from rugbot.cache import atomic_path
-from rugbot.knot import KNOT
+from rugbot.knot import knot_of
 from rugbot.params import Params, RecordingsParams, WarpParams, stable_hash
 from rugbot.recordings.labels import write_boundaries
 from rugbot.recordings.surrogate.annotator import annotate
@@ -86,7 +86,8 @@ def render_clip(job: dict) -> dict:
     name, out = job["name"], Path(job["dir"])
     rng = np.random.default_rng(job["seed"])
     human, scene = human_of(job.get("human")), Scene()
-    demo = Demonstrator(rp, wp, rng, human, scene, index=int(job.get("index", 0)))
+    demo = Demonstrator(rp, wp, rng, human, scene, knot=knot_of(p), index=int(job.get("index", 0)),
+                        start=p.assumptions.start_pair)
     segs, n_knots = demo.timeline()
     n = int(math.ceil(segs[-1].t1 * rp.fps))
     # motion blur: each frame averages S renders spread over the exposure (see SurrogateParams.blur_samples)
@@ -183,10 +184,13 @@ def second_human(sd) -> dict:
 
 
 def surrogate_key(p: Params, human: dict | None = None) -> str:
-    """Cache key of a render set: exactly what the pixels depend on."""
+    """Cache key of a render set: exactly what the pixels depend on. Not the number of clips: clip i
+    is the same clip in a set of any size (its seed and start pair depend on i alone)."""
     rp = p.recordings.model_dump(mode="json")
-    rp = {k: rp[k] for k in ("n_clips", "fps", "frames_per_clip", "width", "height", "surrogate")}
+    rp = {k: rp[k] for k in ("fps", "frames_per_clip", "width", "height", "surrogate")}
+    changed = p.assumptions.changed("start_pair")          # the knot's key covers assumptions.loops
     tp = p.tracking
     return stable_hash({"v": SURROGATE_VERSION, "seed": p.seed, "recordings": rp, "warp": p.warp.model_dump(mode="json"),
                         "markers": [tp.aruco_dictionary, list(tp.marker_ids)],
-                        "physics": [asdict(Rig()), asdict(Scene()), asdict(human_of(human))], "knot": KNOT.key(p.warp)})
+                        "physics": [asdict(Rig()), asdict(Scene()), asdict(human_of(human))], "knot": knot_of(p).key(p.warp),
+                        **({"assumptions": changed} if changed else {})})

@@ -93,8 +93,10 @@ class Demonstrator:
     """Generates one clip's timeline and per-frame poses from a random generator."""
 
     def __init__(self, rp: RecordingsParams, wp: WarpParams, rng: np.random.Generator,
-                 human: Human = Human(), scene: Scene = Scene(), knot: Knot = KNOT, index: int = 0):
+                 human: Human = Human(), scene: Scene = Scene(), knot: Knot = KNOT, index: int = 0,
+                 start: int | str = "cycle"):
         knot.check(wp)
+        self.start = start          # params assumptions.start_pair: cycle, or every clip's first pair
         self.rp, self.wp, self.rng, self.h, self.scene, self.knot = rp, wp, rng, human, scene, knot
         self.index = index          # the clip's place in the recording plan (its start pair, rugbot.knot.start_pair)
         self.warp = Warp(wp)
@@ -124,7 +126,7 @@ class Demonstrator:
         rng, h, sp = self.rng, self.h, self.rp.surrogate
         med = np.array(h.median_s)
         n_knots = self.n_knots()
-        pair = start_pair(self.index, self.wp.n_pairs, n_knots)
+        pair = start_pair(self.index, self.wp.n_pairs, n_knots, self.start)
         seq = row_sequence(n_knots)
         t = float(rng.uniform(0.0, 0.3))  # the clip starts a moment before the hand reaches the hook
         cur, roll = self.rest(), float(rng.uniform(0, 2 * np.pi))
