@@ -6,11 +6,15 @@ button per sub-action, save). It only calls this module:
 * :class:`FrameReader` -- random access to the frames of a video (small LRU cache);
 * :class:`LabelSession` -- the boundaries being edited: "the segment starting at this frame is
   LOOP_R"; each segment runs until the next boundary; saving writes a boundary file
-  (:mod:`rugbot.recordings.labels`) that the loader then checks like any other;
+  (:mod:`rugbot.recordings.labels`) that the loader then checks like any other. Boundaries a
+  model proposed (``rugbot prelabel``, :mod:`rugbot.annotate`) start unconfirmed: a person
+  confirms each (or moves it, which confirms the new one), and the review file beside the
+  boundary file keeps which are confirmed;
 * :func:`labelling_widget` -- builds the widget for a video (used by the notebook).
 """
 from __future__ import annotations
 
+import json
 from collections import OrderedDict
 from pathlib import Path
 
@@ -18,7 +22,7 @@ import cv2
 import numpy as np
 
 from rugbot.recordings.labels import LabelError, read_boundaries, write_boundaries
-from rugbot.taxonomy import ABBREVS, COLOURS, NAMES, SubAction, label_of
+from rugbot.taxonomy import ABBREVS, COLOURS, COLOURS_BGR, NAMES, SubAction, label_of
 
 
 class FrameReader:
@@ -71,24 +75,56 @@ class LabelSession:
             raise ValueError(f"{clip}: a clip needs at least one frame")
         self.clip, self.n_frames = clip, int(n_frames)
         self.starts: dict[int, int] = {}
+        self.confirmed: set[int] = set()      # start frames a person has confirmed (or placed)
+        self.prelabelled_by: str | None = None   # the model that proposed the boundaries (None: all by hand)
 
     @classmethod
     def from_file(cls, path: str | Path, clip: str, n_frames: int) -> "LabelSession":
+        """The boundaries of a boundary file; with its review file (pre-labels), only the confirmed
+        ones count as confirmed, otherwise every boundary does (a person's own labels)."""
+        from rugbot.annotate import review_path
+
         s = cls(clip, n_frames)
         for start, _, lab in read_boundaries(path, n_frames=n_frames, clip=clip):
             s.starts[start] = lab
+        review = review_path(path)
+        if review.exists():
+            try:
+                r = json.loads(review.read_text())
+                confirmed, by = {int(k) for k in r["confirmed"]}, str(r["prelabelled_by"])
+                if r.get("clip") not in (None, clip):
+                    raise ValueError(f"it reviews clip {r.get('clip')!r}, not {clip!r}")
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise LabelError(f"{review}: not a review file of {path} ({e})") from None
+            s.confirmed, s.prelabelled_by = confirmed & set(s.starts), by
+        else:
+            s.confirmed = set(s.starts)
         return s
 
     def mark(self, frame: int, label) -> None:
-        """The segment starting at ``frame`` is ``label`` (a SubAction, name, abbreviation or id)."""
+        """The segment starting at ``frame`` is ``label`` (a SubAction, name, abbreviation or id); a
+        boundary a person marks is confirmed."""
         frame = int(frame)
         if not 0 <= frame < self.n_frames:
             raise ValueError(f"{self.clip}: frame {frame} outside 0..{self.n_frames - 1}")
         self.starts[frame] = int(label_of(str(int(label)) if isinstance(label, (int, np.integer, SubAction)) else label))
+        self.confirmed.add(frame)
+
+    def confirm(self, frame: int) -> int | None:
+        """Confirm the boundary that starts the segment at ``frame`` (returns its frame; None if none)."""
+        ks = [k for k in self.starts if k <= int(frame)]
+        if not ks:
+            return None
+        self.confirmed.add(max(ks))
+        return max(ks)
+
+    def unconfirmed(self) -> list[int]:
+        return sorted(set(self.starts) - self.confirmed)
 
     def unmark(self, frame: int) -> None:
         """Remove the boundary at ``frame`` (the previous segment then extends over it)."""
         self.starts.pop(int(frame), None)
+        self.confirmed.discard(int(frame))
 
     def label_at(self, frame: int) -> int | None:
         """The label in force at ``frame`` (None before the first boundary)."""
@@ -114,10 +150,24 @@ class LabelSession:
             raise LabelError(f"{path}: not saved: {bad[0]}")
         write_boundaries(path, self.clip, self.rows())
         read_boundaries(path, n_frames=self.n_frames, clip=self.clip)
+        if self.prelabelled_by is not None:          # keep which of the model's boundaries a person confirmed
+            from rugbot.annotate import review_path
+            from rugbot.cache import write_text
+            write_text(review_path(path), json.dumps({"format": "rugbot-review/1", "clip": self.clip,
+                                                      "prelabelled_by": self.prelabelled_by,
+                                                      "confirmed": sorted(self.confirmed & set(self.starts))}, indent=1))
         return Path(path)
 
     def summary(self) -> str:
-        return "\n".join(f"{s:5d}..{e:5d}  {NAMES[l]}" for s, e, l in self.rows()) or "(no boundaries)"
+        def mark(s):
+            return "" if s in self.confirmed else "   ? pre-label, not confirmed"
+        return "\n".join(f"{s:5d}..{e:5d}  {NAMES[l]}{mark(s)}" for s, e, l in self.rows()) or "(no boundaries)"
+
+    def progress(self) -> str:
+        n = len(self.starts)
+        if self.prelabelled_by is None:
+            return f"{n} boundaries"
+        return f"{n - len(self.unconfirmed())} of {n} boundaries confirmed (pre-labels by {self.prelabelled_by})"
 
 
 def overlay(frame: np.ndarray, session: LabelSession, i: int, width: int = 640) -> bytes:
@@ -126,9 +176,7 @@ def overlay(frame: np.ndarray, session: LabelSession, i: int, width: int = 640) 
     h, w = img.shape[:2]
     strip = np.full((18, w, 3), 40, np.uint8)
     for s, e, lab in session.rows():
-        c = COLOURS[lab].lstrip("#")
-        bgr = tuple(int(c[k:k + 2], 16) for k in (4, 2, 0))
-        strip[:, int(s * w / session.n_frames):int((e + 1) * w / session.n_frames)] = bgr
+        strip[:, int(s * w / session.n_frames):int((e + 1) * w / session.n_frames)] = COLOURS_BGR[lab]
     x = int(i * w / session.n_frames)
     strip[:, max(0, x - 1):x + 1] = 255
     img = np.vstack([img, strip])
@@ -148,12 +196,14 @@ def labelling_widget(video: str | Path, labels_path: str | Path, clip: str | Non
 
     reader = FrameReader(video)
     clip = clip or Path(video).stem
+    pre = Path(video).with_name(Path(video).stem + ".prelabels.csv")
+    source = labels_path if Path(labels_path).exists() or not pre.exists() else pre   # pre-labels when no labels yet
     try:
-        session = LabelSession.from_file(labels_path, clip, len(reader))
-        note = f"loaded {labels_path}"
+        session = LabelSession.from_file(source, clip, len(reader))
+        note = f"loaded {source}: {session.progress()}"
     except LabelError as e:
         session = LabelSession(clip, len(reader))
-        note = f"new labels ({e})" if Path(labels_path).exists() else "new labels"
+        note = f"new labels ({e})" if Path(source).exists() else "new labels"
     img = W.Image(format="jpeg")
     slider = W.IntSlider(0, 0, len(reader) - 1, description="frame", continuous_update=False, layout=W.Layout(width="640px"))
     status = W.HTML(note)
@@ -177,6 +227,13 @@ def labelling_widget(video: str | Path, labels_path: str | Path, clip: str | Non
         buttons.append(b)
     rm = W.Button(description="remove boundary")
     rm.on_click(lambda _: (session.unmark(slider.value), show()))
+    ok = W.Button(description="confirm boundary", tooltip="the boundary that starts this segment is right")
+
+    def do_confirm(_):
+        at = session.confirm(slider.value)
+        status.value = f"confirmed the boundary at frame {at}: {session.progress()}" if at is not None else "no boundary here"
+        show()
+    ok.on_click(do_confirm)
     step = [W.Button(description=d, layout=W.Layout(width="60px")) for d in ("-10", "-1", "+1", "+10")]
     for b in step:
         b.on_click(lambda b: setattr(slider, "value", int(np.clip(slider.value + int(b.description), 0, len(reader) - 1))))
@@ -190,4 +247,5 @@ def labelling_widget(video: str | Path, labels_path: str | Path, clip: str | Non
     save.on_click(do_save)
     slider.observe(show, "value")
     show()
-    return W.VBox([img, W.HBox([slider, *step]), W.HBox(buttons[:4]), W.HBox([*buttons[4:], rm, save]), status, listing]), session
+    return (W.VBox([img, W.HBox([slider, *step]), W.HBox(buttons[:4]), W.HBox([*buttons[4:], rm, ok, save]), status, listing]),
+            session)

@@ -245,7 +245,12 @@ def load(spec: RunSpec) -> RunResult | None:
     from anyone else cannot run code on load -- and it is used only when it says it is this
     spec's result (its key) and its payload matches its SHA-256.
     """
-    p = store_path(spec.key)
+    return load_key(spec.key)
+
+
+def load_key(key: str) -> RunResult | None:
+    """The stored result with run key ``key`` (:func:`load`'s checks), or None."""
+    p = store_path(key)
     if not p.exists():
         return None
     try:
@@ -262,8 +267,8 @@ def load(spec: RunSpec) -> RunResult | None:
     except Exception as e:  # truncated zip, missing member, bad JSON: all the same to the caller
         quarantine(p, "run store", f"unreadable ({type(e).__name__}: {str(e).splitlines()[0][:120] if str(e) else ''})")
         return None
-    if meta.get("key") != spec.key:
-        quarantine(p, "run store", f"holds run {meta.get('key')!r}, not {spec.key!r} (copied onto another run's name?)")
+    if meta.get("key") != key:
+        quarantine(p, "run store", f"holds run {meta.get('key')!r}, not {key!r} (copied onto another run's name?)")
         return None
     r = RunResult(**{k: meta[k] for k in _META}, **{k: arrays[k] for k in _ARRAYS}, state=state)
     r.cached = True

@@ -44,6 +44,9 @@ N_CLASSES = len(CLASSES)
 NAMES: tuple[str, ...] = tuple(c.name for c in CLASSES)
 ABBREVS: tuple[str, ...] = tuple(c.abbrev for c in CLASSES)
 COLOURS: tuple[str, ...] = tuple(c.colour for c in CLASSES)
+# the same colours as OpenCV draws them (blue, green, red), for frames, strips and filmstrips
+COLOURS_BGR: tuple[tuple[int, int, int], ...] = tuple(
+    (int(c[5:7], 16), int(c[3:5], 16), int(c[1:3], 16)) for c in COLOURS)
 
 # The cyclic FSM of Figure 3: one knot is GR -> LR -> LL -> PL -> BT, then AD to the next pair
 # (and GR again) or, at the end of a row, RS back to rest before the next GRASP.

@@ -96,7 +96,7 @@ def test_notebook_10_judges_every_variant_and_the_report_closes_with_the_summary
     assert long.groupby("variant").size().nunique() == 1                 # every variant judged the same claims
     table = pd.read_csv(quick_paper / "sensitivity.csv")
     assert set(table["category"]) <= {sensitivity.ROBUST, sensitivity.DEPENDENT, sensitivity.FAILS, "not judged"}
-    assert len(table) == long["claim"].nunique() and (quick_paper / "sensitivity.png").stat().st_size > 10_000
+    assert len(table) == len(long.drop_duplicates(["section", "claim"])) and (quick_paper / "sensitivity.png").stat().st_size > 10_000
     assert (quick_paper / "sensitivity_flips.csv").exists()
     report = (quick_paper / "REPRODUCTION.md").read_text()
     tail = report[report.index("## Robust, assumption-dependent, or failing everywhere (notebook 10)"):]

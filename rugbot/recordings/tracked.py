@@ -138,7 +138,32 @@ def clips(params: Params, progress: bool = True) -> pd.DataFrame:
     workers = p.recordings.surrogate.workers if p.recordings.clips_dir is None else p.tracking.workers
     with data_stage("recordings") as stage:
         recs = track_jobs(jobs, p, workers, progress, stage)
+    for j in jobs:
+        if j["source"] == "recorded":
+            _warn_unreviewed(j["labels"], j["clip"])
     return clip_table(recs)
+
+
+def _warn_unreviewed(labels: str, clip: str) -> None:
+    """One warning when a clip's boundaries are a model's pre-labels that a person has not all confirmed
+    (``rugbot prelabel``'s review file beside them): training on them trains on a model's guesses."""
+    import json
+
+    from rugbot.annotate import review_path
+
+    review = review_path(labels)
+    if not review.exists():
+        return
+    try:
+        r = json.loads(review.read_text())
+        n_rows = sum(1 for line in open(labels, encoding="utf-8-sig") if line.strip()) - 1
+        left = n_rows - len(set(r["confirmed"]))
+    except (OSError, ValueError, KeyError, TypeError):
+        log.warning("%s: %s is not a review file (ignored)", clip, review)
+        return
+    if left > 0:
+        log.warning("%s: %d of %d boundaries in %s are pre-labels by %s that no one has confirmed "
+                    "(notebooks/label_boundaries.ipynb)", clip, left, n_rows, Path(labels).name, r.get("prelabelled_by"))
 
 
 def _clip_records(jobs: list[dict], todo: list[dict], pj: dict, workers: int, progress: bool) -> list:
