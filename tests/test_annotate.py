@@ -159,6 +159,25 @@ def test_annotate_refuses_labels_longer_than_the_video_naming_the_row(quick_clip
     assert rc == 2 and "row" in err and "\n" not in err and str(bad) in err   # refused before any model is read
 
 
+def test_annotate_refuses_a_calibration_of_another_image_size_and_an_unreadable_video(tmp_path, capsys):
+    from rugbot.recordings import surrogate
+    from rugbot.tracking import write_calibration
+    calib = tmp_path / "calibration.json"                       # the quick set-up's calibration: 640 x 480
+    write_calibration(calib, surrogate.calibration(P.recordings, P.warp, P.tracking.aruco_dictionary, P.tracking.marker_ids))
+    small = tmp_path / "small.mp4"                              # a real video of another size
+    vw = cv2.VideoWriter(str(small), cv2.VideoWriter_fourcc(*"mp4v"), 20, (320, 240))
+    for _ in range(5):
+        vw.write(np.zeros((240, 320, 3), np.uint8))
+    vw.release()
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"not a video")
+    for video, name in ((small, "calibration.json"), (broken, "broken.mp4")):
+        rc = cli.main(["annotate", str(video), "--calib", str(calib), "--params", "quick", "--out", str(tmp_path / "x.mp4")])
+        err = capsys.readouterr().err.strip()
+        assert rc == 2 and name in err and "\n" not in err, err
+    assert not (tmp_path / "x.mp4").exists()
+
+
 def test_prelabel_writes_labels_then_prelabels_beside_a_persons_file(quick_clip, tmp_path, capsys):
     d = tmp_path / "clips"
     d.mkdir()

@@ -394,8 +394,8 @@ def test_broken_cache_entries_are_regenerated_and_never_drop_a_good_clip(quick_c
     assert str(track) in msgs and "checksum mismatch" in msgs and str(video) in msgs, msgs
     assert list((cache / "tracks").glob("*.bad-*")) and list((cache / "real").glob("*.bad-*"))
     # an entry copied onto another entry's name is not used either
-    main_clips = set(cl["clip"])
-    a, b = sorted(t for t in (cache / "tracks").glob("*.parquet") if t.name.split("-")[0] in main_clips)[:2]
+    # (this set's own tracks: the cache may also hold tracks of other render sets' clips of the same names)
+    a, b = (Path(t) for t in again.loc[~again["excluded"], "track"].iloc[:2])
     b.write_bytes(a.read_bytes())
     (b.parent / (b.name + ".sha256")).write_bytes((a.parent / (a.name + ".sha256")).read_bytes())
     caplog.clear()
