@@ -20,7 +20,6 @@ The class colours are :data:`rugbot.taxonomy.COLOURS_BGR`, the ones of Figures 3
 """
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -292,21 +291,12 @@ def boundary_rows(labels: np.ndarray) -> list[tuple[int, int, int]]:
     return [(s, e - 1, lab) for lab, s, e in segments(np.asarray(labels))]
 
 
-def review_path(labels_path: str | Path) -> Path:
-    """The review file beside a boundary file: which boundaries came from a model, which a person confirmed."""
-    p = Path(labels_path)
-    return p.with_name(p.name.removesuffix(".csv") + ".review.json")
-
-
 def write_prelabels(path: str | Path, clip: str, labels: np.ndarray, model: str) -> Path:
     """A boundary file from ``labels`` and its review file (every boundary from ``model``, none confirmed yet)."""
-    from rugbot.cache import write_text
-    from rugbot.recordings.labels import write_boundaries
+    from rugbot.recordings.labels import write_boundaries, write_review
 
-    rows = boundary_rows(labels)
-    write_boundaries(path, clip, rows)
-    write_text(review_path(path), json.dumps({"format": "rugbot-review/1", "clip": clip, "prelabelled_by": model,
-                                              "confirmed": []}, indent=1))
+    write_boundaries(path, clip, boundary_rows(labels))
+    write_review(path, clip, model, confirmed=())
     return Path(path)
 
 
@@ -315,15 +305,11 @@ def prelabel(clips_dir: str | Path, run, params: Params, decoder, calib: str | P
     """Pre-label every video of ``clips_dir``: ``<clip>.labels.csv`` from the FSM Viterbi path of ``run``,
     or ``<clip>.prelabels.csv`` where a labels file exists. One row a clip: what was written, or the
     one-line reason it was skipped (a bad video does not stop the others)."""
-    from rugbot.recordings.catalogue import VIDEO_SUFFIXES
+    from rugbot.recordings.catalogue import videos_in
     from rugbot.tracking import CalibrationError, TrackError
 
     folder = Path(clips_dir)
-    if not folder.is_dir():
-        raise AnnotateError(f"{folder}: no such folder")
-    videos = sorted(f for f in folder.iterdir() if f.suffix.lower() in VIDEO_SUFFIXES)
-    if not videos:
-        raise AnnotateError(f"{folder}: no .mp4/.avi videos")
+    videos = videos_in(folder, "prelabel")
     calib = Path(calib) if calib else folder / "calibration.json"
     out = []
     for v in videos:

@@ -98,11 +98,11 @@ def _annotate(args) -> int:
 def _prelabel(args) -> int:
     from rugbot import annotate, params
     from rugbot.errors import RugbotError
+    from rugbot.recordings.catalogue import videos_in
 
     try:
         p = params.load(args.params)
-        if not Path(args.clips_dir).is_dir():
-            raise annotate.AnnotateError(f"{args.clips_dir}: no such folder")
+        videos_in(args.clips_dir, "prelabel")           # before the frame table and the model are read
         run, decoder = _model_and_decoder(args, p)
         done = annotate.prelabel(args.clips_dir, run, p, decoder, args.calib)
     except (RugbotError, ValueError, OSError) as e:

@@ -14,14 +14,13 @@ button per sub-action, save). It only calls this module:
 """
 from __future__ import annotations
 
-import json
 from collections import OrderedDict
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from rugbot.recordings.labels import LabelError, read_boundaries, write_boundaries
+from rugbot.recordings.labels import LabelError, read_boundaries, read_review, write_boundaries, write_review
 from rugbot.taxonomy import ABBREVS, COLOURS, COLOURS_BGR, NAMES, SubAction, label_of
 
 
@@ -82,23 +81,15 @@ class LabelSession:
     def from_file(cls, path: str | Path, clip: str, n_frames: int) -> "LabelSession":
         """The boundaries of a boundary file; with its review file (pre-labels), only the confirmed
         ones count as confirmed, otherwise every boundary does (a person's own labels)."""
-        from rugbot.annotate import review_path
-
         s = cls(clip, n_frames)
         for start, _, lab in read_boundaries(path, n_frames=n_frames, clip=clip):
             s.starts[start] = lab
-        review = review_path(path)
-        if review.exists():
-            try:
-                r = json.loads(review.read_text())
-                confirmed, by = {int(k) for k in r["confirmed"]}, str(r["prelabelled_by"])
-                if r.get("clip") not in (None, clip):
-                    raise ValueError(f"it reviews clip {r.get('clip')!r}, not {clip!r}")
-            except (OSError, ValueError, KeyError, TypeError) as e:
-                raise LabelError(f"{review}: not a review file of {path} ({e})") from None
-            s.confirmed, s.prelabelled_by = confirmed & set(s.starts), by
-        else:
+        review = read_review(path, clip)
+        if review is None:
             s.confirmed = set(s.starts)
+        else:
+            s.prelabelled_by, confirmed = review
+            s.confirmed = confirmed & set(s.starts)
         return s
 
     def mark(self, frame: int, label) -> None:
@@ -151,11 +142,7 @@ class LabelSession:
         write_boundaries(path, self.clip, self.rows())
         read_boundaries(path, n_frames=self.n_frames, clip=self.clip)
         if self.prelabelled_by is not None:          # keep which of the model's boundaries a person confirmed
-            from rugbot.annotate import review_path
-            from rugbot.cache import write_text
-            write_text(review_path(path), json.dumps({"format": "rugbot-review/1", "clip": self.clip,
-                                                      "prelabelled_by": self.prelabelled_by,
-                                                      "confirmed": sorted(self.confirmed & set(self.starts))}, indent=1))
+            write_review(path, self.clip, self.prelabelled_by, self.confirmed & set(self.starts))
         return Path(path)
 
     def summary(self) -> str:

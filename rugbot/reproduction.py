@@ -198,7 +198,7 @@ def sensitivity_section(params: Params, out_dir, claims_table: pd.DataFrame | No
     if not path.exists():
         return lines + ["Not run (notebook 10 writes `sensitivity` and `sensitivity_long`)."]
     long = pd.read_csv(path, dtype=str).fillna("")
-    table, flips = S.wide(long), S.flips(long)
+    flips = S.flips(long)
     sp = params.sensitivity
     names = [n for n in dict.fromkeys(long["variant"]) if n != S.BASELINE]
     lines += [f"Each claim that the reduced grid judges, under the baseline (the assumptions as they stand) and under "
@@ -211,7 +211,7 @@ def sensitivity_section(params: Params, out_dir, claims_table: pd.DataFrame | No
               "Variants: " + "; ".join(f"**{n}** ({v.why})" if (v := sp.variants.get(n)) else f"**{n}**" for n in names)
               + ".", ""]
     full = None if claims_table is None else {(r.section, r.claim): r.holds for r in claims_table.itertuples(index=False)}
-    for cat, claims in S.summary(table, full).items():
+    for cat, claims in S.summary(long, full).items():
         lines.append(f"- **{cat}** ({len(claims)}): " + ("; ".join(claims) if claims else "none") + ".")
     if len(flips):
         lines += ["", "Verdicts that an assumption moves (baseline → variant):", ""]

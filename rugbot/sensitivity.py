@@ -124,7 +124,7 @@ def run(params: Params, progress: bool = True) -> pd.DataFrame:
     for name in (BASELINE, *params.sensitivity.variants):
         pv = variant_params(params, name)
         if progress:
-            print(f"sensitivity · {name}: {_described(pv.variant_assumptions('baseline').model_dump())}", flush=True)
+            print(f"sensitivity · {name}: {_described(pv.assumptions.model_dump())}", flush=True)
         ft = frame_table(pv, progress=progress)
         parts.append(judge(pv, ft, progress).assign(variant=name))
     long = pd.concat(parts, ignore_index=True)
@@ -182,17 +182,18 @@ def flips(long: pd.DataFrame) -> pd.DataFrame:
 GRID_DIFFERS = "the grid's baseline differs from the full run"
 
 
-def summary(table: pd.DataFrame, full: dict[tuple[str, str], str] | None = None) -> dict[str, list[str]]:
-    """Category -> the claims in it ("section: claim"), from :func:`wide`'s table. With ``full``
+def summary(long: pd.DataFrame, full: dict[tuple[str, str], str] | None = None) -> dict[str, list[str]]:
+    """Category -> the claims in it ("section: claim"), from the long table. With ``full``
     ((section, claim) -> the full run's verdict), a claim whose grid baseline has another verdict
     than the full run goes under :data:`GRID_DIFFERS`: the smaller grid cannot speak for it."""
+    base = long[long["variant"] == BASELINE].set_index(["section", "claim"])["holds"]
     out: dict[str, list[str]] = {ROBUST: [], DEPENDENT: [], FAILS: [], **({GRID_DIFFERS: []} if full is not None else {})}
-    for r in table.itertuples(index=False):
-        name = f"{r.section}: {r.claim}"
-        base = _verdict(str(getattr(r, BASELINE)).split(" (")[0])
-        if full is not None and (r.section, r.claim) in full and _verdict(full[(r.section, r.claim)]) != base \
-                and r.category != COMPARED:
-            out[GRID_DIFFERS].append(f"{name} (full run: {full[(r.section, r.claim)]}; grid: {base})")
+    for r in wide(long).itertuples(index=False):
+        name, key = f"{r.section}: {r.claim}", (r.section, r.claim)
+        grid = _verdict(base[key]) if key in base.index else None
+        if full is not None and key in full and grid is not None and r.category != COMPARED \
+                and _verdict(full[key]) != grid:
+            out[GRID_DIFFERS].append(f"{name} (full run: {full[key]}; grid: {grid})")
         elif r.category in out:
             out[r.category].append(name)
     return out

@@ -11,7 +11,7 @@ import pytest
 from rugbot import annotate, cli, params
 from rugbot.decoding import FsmDecoder
 from rugbot.labelling import LabelSession
-from rugbot.recordings.labels import LabelError, read_boundaries
+from rugbot.recordings.labels import LabelError, read_boundaries, review_path
 from rugbot.taxonomy import COLOURS, COLOURS_BGR, SubAction, row_sequence
 
 P = params.load("quick")
@@ -95,7 +95,7 @@ def test_the_labelling_tool_reviews_prelabels_and_refuses_another_clips_file(tmp
     assert with_hand.prelabelled_by is None and with_hand.unconfirmed() == []
     with pytest.raises(LabelError, match="b"):
         LabelSession.from_file(path, "b", len(truth))                # a pre-label file of another clip
-    annotate.review_path(path).write_text(json.dumps({"clip": "z", "confirmed": [], "prelabelled_by": "m"}))
+    review_path(path).write_text(json.dumps({"clip": "z", "confirmed": [], "prelabelled_by": "m"}))
     with pytest.raises(LabelError, match="review"):
         LabelSession.from_file(path, "a", len(truth))
 

@@ -213,9 +213,9 @@ def test_categories_and_flips_are_read_from_the_verdicts():
     assert w.loc["d", "v2"] == "—" and w.loc["b", "v1"] == "yes (0.9)"
     f = S.flips(long)
     assert list(zip(f["variant"], f["claim"])) == [("v1", "b")] and f["varied"].iloc[0] == "yes (0.9)"
-    assert S.summary(S.wide(long)) == {S.ROBUST: ["T: a"], S.DEPENDENT: ["T: b"], S.FAILS: ["T: c"]}
+    assert S.summary(long) == {S.ROBUST: ["T: a"], S.DEPENDENT: ["T: b"], S.FAILS: ["T: c"]}
     # against the full run's verdicts: where the grid's baseline says otherwise, the grid cannot speak for the claim
-    s = S.summary(S.wide(long), {("T", "a"): "no", ("T", "b"): "no", ("T", "c"): "no", ("T", "d"): "not judged"})
+    s = S.summary(long, {("T", "a"): "no", ("T", "b"): "no", ("T", "c"): "no", ("T", "d"): "not judged"})
     assert s[S.GRID_DIFFERS] == ["T: a (full run: no; grid: yes)"] and s[S.DEPENDENT] == ["T: b"] and s[S.ROBUST] == []
     import matplotlib
     matplotlib.use("Agg")

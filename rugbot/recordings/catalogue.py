@@ -43,6 +43,18 @@ def split_of(stems: list[str], p: Params) -> dict[str, str]:
     return {nm: ("train" if i < s.train else "val" if i < s.train + s.val else "test") for i, nm in enumerate(stems)}
 
 
+def videos_in(folder: str | Path, what: str) -> list[Path]:
+    """The videos (``.mp4``/``.avi``) of a clips folder in name order; RecordingsError naming ``what``
+    and the folder when it is not a folder or holds none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise RecordingsError(f"{what}: {folder}: no such folder")
+    videos = sorted(f for f in folder.iterdir() if f.suffix.lower() in VIDEO_SUFFIXES)
+    if not videos:
+        raise RecordingsError(f"{what}: {folder}: no .mp4/.avi videos")
+    return videos
+
+
 def clips_folder(params: Params) -> Path:
     """``recordings.clips_dir`` as a folder (a relative one from the repository root)."""
     folder = Path(params.recordings.clips_dir)
@@ -77,11 +89,7 @@ def clip_jobs(p: Params) -> list[dict]:
                             "seed": int(stable_hash([p.seed, i]), 16) % (2 ** 31)}}
                 for i, nm in enumerate(names)]
     folder = clips_folder(p)
-    if not folder.is_dir():
-        raise RecordingsError(f"recordings.clips_dir: {folder}: no such folder")
-    videos = sorted(f for f in folder.iterdir() if f.suffix.lower() in VIDEO_SUFFIXES)
-    if not videos:
-        raise RecordingsError(f"recordings.clips_dir: {folder}: no .mp4/.avi videos")
+    videos = videos_in(folder, "recordings.clips_dir")
     if rp.calibration:
         calib = Path(rp.calibration)
         calib = calib if calib.is_absolute() else folder / calib

@@ -14,10 +14,15 @@ and the row (row 1 is the first row after the header). Frames are plain ASCII in
 and non-ASCII digits are refused); a UTF-8 byte-order mark (Excel's "CSV UTF-8") is skipped.
 Consecutive labels that the FSM of Figure 3 does not allow (``LOOP_L`` then ``GRASP``) are
 warned about, naming the rows, or refused with ``fsm="refuse"`` (``recordings.labels_fsm``).
+
+A boundary file a model proposed (``rugbot prelabel``) has a *review file* beside it,
+``<stem>.review.json`` (:func:`review_path`): the model, and the start frames a person has
+confirmed. :func:`write_review` and :func:`read_review` are its only writer and reader.
 """
 from __future__ import annotations
 
 import csv
+import json
 import logging
 import re
 from pathlib import Path
@@ -111,6 +116,40 @@ def frame_labels(rows: list[tuple[int, int, int]]) -> np.ndarray:
     for s, e, lab in rows:
         out[s:e + 1] = lab
     return out
+
+
+REVIEW_FORMAT = "rugbot-review/1"
+
+
+def review_path(labels_path: str | Path) -> Path:
+    """The review file beside a boundary file: which boundaries came from a model, which a person confirmed."""
+    p = Path(labels_path)
+    return p.with_name(p.name.removesuffix(".csv") + ".review.json")
+
+
+def write_review(labels_path: str | Path, clip: str, model: str, confirmed) -> Path:
+    """Write the review file of ``labels_path`` atomically: ``model`` proposed its boundaries, and the
+    start frames ``confirmed`` are a person's."""
+    from rugbot.cache import write_text
+    return write_text(review_path(labels_path), json.dumps({"format": REVIEW_FORMAT, "clip": clip, "prelabelled_by": model,
+                                                            "confirmed": sorted(int(k) for k in confirmed)}, indent=1))
+
+
+def read_review(labels_path: str | Path, clip: str) -> tuple[str, set[int]] | None:
+    """(the model that proposed the boundaries, the confirmed start frames) from the review file of
+    ``labels_path``; None when there is none (a person's own labels). LabelError naming the file
+    when it is not a review file, or reviews another clip."""
+    review = review_path(labels_path)
+    if not review.exists():
+        return None
+    try:
+        r = json.loads(review.read_text())
+        confirmed, by = {int(k) for k in r["confirmed"]}, str(r["prelabelled_by"])
+        if r.get("clip") not in (None, clip):
+            raise ValueError(f"it reviews clip {r.get('clip')!r}, not {clip!r}")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise LabelError(f"{review}: not a review file of {labels_path} ({e})") from None
+    return by, confirmed
 
 
 def write_boundaries(path: str | Path, clip: str, rows) -> Path:

@@ -21,7 +21,7 @@ import pandas as pd
 from rugbot.cache import cache_dir, check_sealed, data_stage, file_sha256, read_parquet_checked, seal
 from rugbot.params import Params, stable_hash
 from rugbot.recordings.catalogue import clip_jobs
-from rugbot.recordings.labels import LabelError, read_boundaries
+from rugbot.recordings.labels import LabelError, read_boundaries, read_review
 from rugbot.workers import die_with_parent
 
 log = logging.getLogger("rugbot.recordings")
@@ -147,23 +147,19 @@ def clips(params: Params, progress: bool = True) -> pd.DataFrame:
 def _warn_unreviewed(labels: str, clip: str) -> None:
     """One warning when a clip's boundaries are a model's pre-labels that a person has not all confirmed
     (``rugbot prelabel``'s review file beside them): training on them trains on a model's guesses."""
-    import json
-
-    from rugbot.annotate import review_path
-
-    review = review_path(labels)
-    if not review.exists():
-        return
     try:
-        r = json.loads(review.read_text())
-        n_rows = sum(1 for line in open(labels, encoding="utf-8-sig") if line.strip()) - 1
-        left = n_rows - len(set(r["confirmed"]))
-    except (OSError, ValueError, KeyError, TypeError):
-        log.warning("%s: %s is not a review file (ignored)", clip, review)
+        review = read_review(labels, clip)
+        if review is None:
+            return
+        starts = {s for s, _, _ in read_boundaries(labels, clip=clip, fsm="ignore")}
+    except LabelError as e:             # a bad boundary file was already named when the clip was read
+        log.warning("%s: %s (ignored)", clip, e)
         return
+    by, confirmed = review
+    left = len(starts - confirmed)
     if left > 0:
         log.warning("%s: %d of %d boundaries in %s are pre-labels by %s that no one has confirmed "
-                    "(notebooks/label_boundaries.ipynb)", clip, left, n_rows, Path(labels).name, r.get("prelabelled_by"))
+                    "(notebooks/label_boundaries.ipynb)", clip, left, len(starts), Path(labels).name, by)
 
 
 def _clip_records(jobs: list[dict], todo: list[dict], pj: dict, workers: int, progress: bool) -> list:
