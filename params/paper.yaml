@@ -176,3 +176,21 @@ sensitivity:                # notebook 10, why ours differs (rugbot/diagnostics.
   train_windows: 8000       # at most, per run of the grid (one seed)
   models: [logreg_frame, logreg_window, transformer]
   ablation_regimes: [mixed] # Table 3's single-group ablations trained in these regimes
+
+closed_loop:                # notebook 11, the classifier as the knot FSM's sensor in simulation (rugbot/closed_loop.py)
+  val_episodes: 10          # the recognition thresholds are chosen on these ...
+  test_episodes: 30         # ... and every supervisor is scored on these (other episodes)
+  joint_noise_rad: 0.002    # the arm's placement error here: an STS3215 holds to a step or two of 0.0015 rad
+  fault_rates:              # per instance a fault can strike: about one fault a knot, so each kind is seen often
+    loop_miss: 0.15         # LOOP_R / LOOP_L placed loop_miss_m outside its thread: the wrap goes round nothing
+    yarn_drop: 0.15         # the gripper opens as PULL starts (a release sent early): the tails are not drawn
+    stall: 0.05             # GRASP .. BEAT: the set-points freeze partway (the servo's overload cut-out)
+  loop_miss_m: 0.006        # twice the 3 mm tolerance of the thread points: clearly beside the thread
+  stall_phase: [0.3, 0.7]
+  wait_frames: 10           # half a second beyond the model's lag before the supervisor redoes
+  max_attempts: 3
+  models: [logreg_window, conv1d, transformer]
+  sensors: [robot, observer]
+  bootstrap: 1000
+  video_frames: 400         # 20 s of the example episode, around its first detected fault
+  video_width: 480

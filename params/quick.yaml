@@ -49,3 +49,10 @@ sensitivity:
   train_windows: 2000
   models: [logreg_frame, transformer]
   ablation_regimes: []
+
+closed_loop:
+  val_episodes: 2
+  test_episodes: 3
+  bootstrap: 50
+  video_frames: 40
+  video_width: 160

@@ -238,16 +238,24 @@ class FsmDecoder:
         P(class_t | frames 0..t) (normalised forward recursion, summed over the class's sub-states).
         ``output[t]`` depends on ``proba[:t+1]`` only. Being per-frame argmaxes, consecutive outputs
         may form transitions the FSM forbids, unlike ``decode``."""
+        return self.forward(proba)[0].argmax(axis=1)
+
+    def forward(self, proba, alpha: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The causal forward recursion, resumable: ``(posteriors (T, C), alpha (S,))``, where
+        ``posteriors[t]`` = P(class_t | frames so far) and ``alpha`` is the normalised sub-state
+        belief after the last frame. Pass that ``alpha`` back to continue with the next frames
+        (a stream fed in pieces gives what one call gives); None starts afresh (uniform)."""
         p = self._proba(proba)
         e = np.maximum(p, _EPS)[:, self.state_class]                                # (T, S)
-        out = np.empty(len(p), dtype=np.int64)
-        alpha = e[0] / self.n_states                                                 # (S,)
+        out = np.empty((len(p), self.n_classes))
         for t in range(len(p)):
-            if t:
+            if alpha is None:
+                alpha = e[t] / self.n_states                                         # (S,)
+            else:
                 alpha = (alpha[self._pred] * self._w).sum(axis=1) * e[t]            # predict, then update
             alpha = alpha / alpha.sum()
-            out[t] = int(np.add.reduceat(alpha, self.first).argmax())              # (C,) class posterior
-        return out
+            out[t] = np.add.reduceat(alpha, self.first)                             # (C,) class posterior
+        return out, alpha
 
 
 def decode_clips(decoder: FsmDecoder, proba, clips, causal: bool = False) -> np.ndarray:

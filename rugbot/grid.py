@@ -22,7 +22,7 @@ from rugbot import runs
 from rugbot.params import Params
 from rugbot.runs import RunResult, RunSpec
 
-SECTIONS = ("table2", "table3", "table4", "real_only_models", "seeds", "confusion")
+SECTIONS = ("table2", "table3", "table4", "real_only_models", "seeds", "confusion", "closed_loop")
 
 
 class GridError(RugbotError, RuntimeError):
@@ -48,6 +48,10 @@ def section_specs(params: Params, frame_table: pd.DataFrame, section: str) -> di
         return {(s,): spec("transformer", "mixed", seed=s) for s in params.train.seeds}
     if section == "confusion":
         return {("transformer",): spec("transformer", "mixed")}
+    if section == "closed_loop":   # notebook 11's sensors: the mixed models on each sensor's features
+        from rugbot.closed_loop import SENSORS
+        cl = params.closed_loop
+        return {(m, sensor): spec(m, "mixed", SENSORS[sensor]) for sensor in cl.sensors for m in cl.models}
     raise ValueError(f"unknown section {section!r} (allowed: {', '.join(SECTIONS)})")
 
 

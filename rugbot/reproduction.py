@@ -165,6 +165,7 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
         "",
         to_markdown(c),
         *beyond_section(out_dir),
+        *closed_loop_section(out_dir),
         *sensitivity_section(params, out_dir, c),
     ]
     return write_text(Path(out_dir) / "REPRODUCTION.md", "\n".join(text))
@@ -185,6 +186,20 @@ def beyond_section(out_dir) -> list[str]:
               "demonstrator, one annotator), measured on the same stored runs. Tables: " +
               ", ".join(f"`{n}.md`" + ("" if t[n] is not None else " (not written)") for n in BEYOND_TABLES) + ".", ""]
     return lines + [f"- {x}" for x in findings(t["segments"], t["temporal_decoding"], t["annotators"], t["demonstrators"])]
+
+
+def closed_loop_section(out_dir) -> list[str]:
+    """Beyond the paper, its limitation 5: notebook 11's closed loop in plain words (none: not run)."""
+    from rugbot.closed_loop import describe
+
+    table, faults = (Path(out_dir) / f"{n}.csv" for n in ("closed_loop", "closed_loop_faults"))
+    lines = ["", "## Closed loop in simulation (notebook 11)", ""]
+    if not table.exists() or not faults.exists():
+        return lines + ["Not run (notebook 11 writes `closed_loop` and `closed_loop_faults`)."]
+    t, f = pd.read_csv(table), pd.read_csv(faults, keep_default_na=False)
+    return lines + ["The paper's fifth limitation: no closed-loop evaluation. Here stored classifiers are the knot "
+                    "FSM's sensor for the simulated SO-101, with injected faults (`closed_loop.md`, "
+                    "`closed_loop_faults.md`, figure `closed_loop`).", "", describe(t, f)]
 
 
 def sensitivity_section(params: Params, out_dir, claims_table: pd.DataFrame | None = None) -> list[str]:

@@ -33,7 +33,7 @@ def test_shared_runs_are_trained_once(store, table):
     asked = sum(len(grid.section_specs(p, table, s)) for s in grid.SECTIONS)
     assert asked > len(distinct)                       # sections really share runs
     share = grid.sharing(p, table)
-    assert share.iloc[0]["run"] == "transformer/mixed/full/seed0" and share.iloc[0]["sections asking"] == 5
+    assert share.iloc[0]["run"] == "transformer/mixed/full/seed0" and share.iloc[0]["sections asking"] == 6   # closed_loop asks too
     trained = 0
     for s in grid.SECTIONS:
         trained += sum(not r.cached for r in grid.run_section(p, table, s, progress=False).values())

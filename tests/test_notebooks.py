@@ -65,7 +65,7 @@ def test_a_failing_section_stops_the_run_naming_notebook_and_cell(tmp_out, tmp_p
 
 
 SECTIONS = ("01_taxonomy", "02_tracking", "03_sim", "04_model_comparison", "05_ablation", "06_sim_to_real",
-            "07_seeds", "08_confusion_matrix", "09_beyond", "10_sensitivity")
+            "07_seeds", "08_confusion_matrix", "09_beyond", "10_sensitivity", "11_closed_loop")
 
 
 def test_every_claim_that_does_not_hold_says_why(quick_paper, quick_cache, monkeypatch):
@@ -102,6 +102,34 @@ def test_notebook_10_judges_every_variant_and_the_report_closes_with_the_summary
     tail = report[report.index("## Robust, assumption-dependent, or failing everywhere (notebook 10)"):]
     assert all(f"- **{c}** (" in tail for c in (sensitivity.ROBUST, sensitivity.DEPENDENT, sensitivity.FAILS))
     assert all(f"**{v}** (" in tail for v in p.sensitivity.variants)
+
+
+def test_notebook_11_scores_every_supervisor_and_writes_its_episode(quick_paper):
+    """The closed loop at quick scale: open loop, oracle and every classifier in both sensor settings,
+    every fault kind seen, the thresholds from the validation episodes, the timeline and a playable video."""
+    import cv2
+
+    from rugbot import closed_loop as C
+    p = params.load("quick")
+    t = pd.read_csv(quick_paper / "closed_loop.csv")
+    want = {"open loop", "oracle"} | {f"{m} {f} ({s})" for m in p.closed_loop.models for s in p.closed_loop.sensors
+                                      for f in ("raw", "FSM")}
+    assert set(t["Supervisor"]) == want and (t["episodes"] == p.closed_loop.test_episodes).all()
+    row = t.set_index("Supervisor")
+    assert row.loc["oracle", "tied"] >= row.loc["open loop", "tied"] and row.loc["oracle", "recall"] == 1.0
+    assert row.loc["open loop", "recall"] == 0.0
+    faults = pd.read_csv(quick_paper / "closed_loop_faults.csv", keep_default_na=False)
+    assert set(C.FAULT_KINDS) <= set(faults.columns)
+    th = pd.read_csv(quick_paper / "closed_loop_thresholds.csv")
+    assert len(th) == len(want) - 2 and th["threshold"].between(0, 1).all()
+    assert (quick_paper / "closed_loop.png").stat().st_size > 20_000
+    cap = cv2.VideoCapture(str(quick_paper / "closed_loop_episode.mp4"))
+    n, ok = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), cap.read()[0]
+    cap.release()
+    assert ok and n == p.closed_loop.video_frames
+    report = (quick_paper / "REPRODUCTION.md").read_text()
+    tail = report[report.index("## Closed loop in simulation (notebook 11)"):]
+    assert "Open loop ties" in tail and "the oracle" in tail
 
 
 def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):

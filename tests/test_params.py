@@ -102,6 +102,12 @@ BAD = [
     ("models:\n  lstm: {hidden: 1000000000}\n", "models.lstm.hidden", "less than or equal to 8192"),
     ("models:\n  conv1d: {channels: [64, 100000]}\n", "models.conv1d.channels", "between 1 and 8192"),
     ("train:\n  epochs: 3\n  epochs: 4\n", "line 4", "key 'epochs' given twice (lines 3 and 4)"),
+    # notebook 11's closed loop (issue 32)
+    ("closed_loop:\n  fault_rates: {stall: 1.5}\n", "closed_loop.fault_rates.stall", "less than or equal to 1"),
+    ("closed_loop:\n  fault_rates: {loop_miss: -0.1}\n", "closed_loop.fault_rates.loop_miss", "greater than or equal to 0"),
+    ("closed_loop:\n  fault_rates: {stal: 0.1}\n", "closed_loop.fault_rates.stal", "unknown key (allowed: loop_miss, yarn_drop, stall)"),
+    ("closed_loop:\n  stall_phase: [0.8, 0.2]\n", "closed_loop.stall_phase", "0 < a <= b < 1"),
+    ("closed_loop:\n  sensors: [camera]\n", "closed_loop.sensors.0", "'robot' or 'observer'"),
 ]
 
 

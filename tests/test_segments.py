@@ -361,6 +361,24 @@ def test_filter_is_causal():
         assert dec.filter(q)[:t + 1].tolist() == base[:t + 1].tolist()
 
 
+def test_the_forward_filter_resumes_where_it_stopped():
+    """Fed in pieces with its belief carried over, the filter gives what one call gives (the closed
+    loop feeds it frame by frame); its posteriors are distributions whose argmax is ``filter``."""
+    dec = _fit_real()
+    p = np.random.default_rng(5).dirichlet(np.full(7, 0.5), size=90)
+    whole, alpha = dec.forward(p)
+    parts, a = [], None
+    for lo, hi in ((0, 1), (1, 2), (2, 30), (30, 31), (31, 90)):
+        post, a = dec.forward(p[lo:hi], a)
+        parts.append(post)
+    np.testing.assert_allclose(np.vstack(parts), whole, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a, alpha, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(whole.sum(axis=1), 1.0, atol=1e-9)
+    assert whole.argmax(axis=1).tolist() == dec.filter(p).tolist()
+    restarted, _ = dec.forward(p[40:])                  # None: a fresh start, as a clip's first frame
+    assert restarted.argmax(axis=1).tolist() == dec.filter(p[40:]).tolist()
+
+
 def test_filter_equals_brute_force_posterior():
     transitions = BRANCH3
     dec = decoding.FsmDecoder([1, 2, 2], [2.5, 3.0, 4.0], [[0, 5, 1], [0, 0, 0], [0, 0, 0]],

@@ -190,3 +190,58 @@ class SensitivityParams(_Section):
         if s.train + s.val + s.test != self.clips:
             raise ValueError(f"split.train + split.val + split.test ({s.train}+{s.val}+{s.test}) must equal clips ({self.clips})")
         return self
+
+
+class FaultRates(_Section):
+    """Per commanded instance of a sub-action the fault can strike, the chance that it does
+    (rugbot.closed_loop; the physical reasons are there). Rates are a design of the measurement,
+    not of a real arm: about one fault a knot, so every fault kind is seen often enough in a few
+    dozen episodes for its detection rate to be measured."""
+
+    loop_miss: float = Field(0.15, ge=0, le=1, description="a loop placed beside its thread (LOOP_R, LOOP_L)")
+    yarn_drop: float = Field(0.15, ge=0, le=1, description="the gripper opens as PULL starts: the yarn is dropped (PULL)")
+    stall: float = Field(0.05, ge=0, le=1, description="the arm stops partway, set-points frozen (GRASP .. BEAT)")
+
+
+class ClosedLoopParams(_Section):
+    """Notebook 11, the classifier as the knot FSM's sensor in simulation (rugbot.closed_loop).
+
+    Episodes are the simulator's, with their own indices (apart from the training episodes);
+    thresholds are chosen on the ``val_episodes`` and everything is scored on the other
+    ``test_episodes``. ``joint_noise_rad`` is the arm's placement error in these episodes: the
+    SO-101's STS3215 servos resolve 4096 steps a turn (0.0015 rad) and hold to a step or two;
+    the training data's ``sim.joint_noise_rad`` (0.04 rad, ~1 cm at the hook) is a spread of
+    postures for learning, at which no primitive meets the knot's millimetre tolerances."""
+
+    val_episodes: int = Field(10, ge=1, le=10_000, description="episodes the thresholds are chosen on")
+    test_episodes: int = Field(30, ge=1, le=10_000, description="episodes every supervisor is scored on")
+    joint_noise_rad: float = Field(0.002, ge=0, le=0.2, description="per-instance joint offset of the arm (rad, sd)")
+    fault_rates: FaultRates = FaultRates()
+    loop_miss_m: float = Field(0.006, gt=0, le=0.05, description="how far outside its thread a missed loop is placed (m)")
+    stall_phase: tuple[float, float] = Field((0.3, 0.7), description="the stall strikes at a uniform phase of the motion in this range")
+    wait_frames: int = Field(10, ge=1, le=400, description="frames a classifier supervisor waits, beyond its model's lag "
+                                                           "(half a window), for the commanded sub-action before it redoes it")
+    max_attempts: int = Field(3, ge=1, le=10, description="attempts of one instance before the supervisor moves on")
+    thresholds: tuple[float, ...] = Field(tuple(round(0.05 * i, 2) for i in range(1, 20)), min_length=1,
+                                          description="candidate recognition thresholds (share of an instance's frames)")
+    models: tuple[Literal["logreg_window", "conv1d", "transformer", "lstm", "logreg_frame"], ...] = Field(
+        ("logreg_window", "conv1d", "transformer"), min_length=1, description="mixed models of the run store used as sensors")
+    sensors: tuple[Literal["robot", "observer"], ...] = Field(("robot", "observer"), min_length=1,
+                                                              description="robot: all 13 features; observer: x, y, vx, vy, engaged")
+    bootstrap: int = Field(1000, ge=0, le=100_000, description="episode resamples for the 95% intervals")
+    video_frames: int = Field(400, ge=0, le=100_000, description="frames of the example episode in closed_loop_episode.mp4 (0: none)")
+    video_width: int = Field(480, ge=64, le=1920, description="the video's width (pixels; height 3/4 of it)")
+
+    @field_validator("stall_phase")
+    @classmethod
+    def _phase(cls, v):
+        if not 0 < v[0] <= v[1] < 1:
+            raise ValueError(f"must be two phases 0 < a <= b < 1 (got {list(v)})")
+        return v
+
+    @field_validator("thresholds")
+    @classmethod
+    def _thresholds(cls, v):
+        if any(not 0 < t <= 1 for t in v):
+            raise ValueError(f"every threshold must be in (0, 1] (got {list(v)})")
+        return tuple(sorted(set(v)))

@@ -78,6 +78,8 @@ class Segment:
     pair: int
     frames: int
     offset: np.ndarray      # (5,) joint noise of this instance
+    shift_m: float = 0.0    # the whole primitive placed this far along the row (u), outward for a loop
+                            # (a closed-loop fault, rugbot.closed_loop; 0 in every scripted episode)
 
 
 @dataclass
@@ -124,22 +126,28 @@ def plan(params: Params, rng: np.random.Generator, index: int = 0) -> tuple[int,
     return start, segs
 
 
+def segment_controls(ctx: Context, seg: Segment, q: np.ndarray, g: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """One primitive instance's set-points (seg.frames x steps per frame, 6) from set-point (q, g),
+    and the set-point it ends at (its last waypoint: the next instance starts there)."""
+    spf, dt = ctx.steps_per_frame, ctx.params.sim.timestep
+    jp = ctx.lib.plan(seg.label, seg.pair, seg.shift_m)
+    n = seg.frames * spf
+    T = n * dt
+    times = np.concatenate([[0.0], jp.phase * T])
+    Q = np.vstack([q, jp.q + seg.offset])
+    G = np.concatenate([[g], jp.gripper])
+    t = (np.arange(n) + 1) * dt
+    arm = CubicSpline(times, Q, axis=0, bc_type="clamped")(t)
+    grip = PchipInterpolator(times, G)(t)
+    return np.column_stack([arm, grip]), Q[-1], float(G[-1])
+
+
 def controls(ctx: Context, segs: list[Segment], q0: np.ndarray, g0: float) -> np.ndarray:
     """Position set-points (steps, 6) for the whole episode, one row per physics step."""
-    spf, dt = ctx.steps_per_frame, ctx.params.sim.timestep
     out, q, g = [], q0, g0
     for seg in segs:
-        jp = ctx.lib.plan(seg.label, seg.pair)
-        n = seg.frames * spf
-        T = n * dt
-        times = np.concatenate([[0.0], jp.phase * T])
-        Q = np.vstack([q, jp.q + seg.offset])
-        G = np.concatenate([[g], jp.gripper])
-        t = (np.arange(n) + 1) * dt
-        arm = CubicSpline(times, Q, axis=0, bc_type="clamped")(t)
-        grip = PchipInterpolator(times, G)(t)
-        out.append(np.column_stack([arm, grip]))
-        q, g = Q[-1], G[-1]
+        rows, q, g = segment_controls(ctx, seg, q, g)
+        out.append(rows)
     return np.vstack(out)
 
 
@@ -188,17 +196,31 @@ def features(sc: scene_mod.Scene, tip: np.ndarray, base: np.ndarray, qpos: np.nd
     the joint's position scaled to 0 (closed) .. 1 (open) over its range, clipped to [0, 1].
     """
     n = len(tip)
-    eps = (lambda *shape: rng.normal(0.0, noise, shape)) if (rng is not None and noise > 0) else (lambda *shape: np.zeros(shape))
-    pos = sc.normalise(tip) + eps(n, 2)
+    if rng is not None and noise > 0:   # drawn in this order: position, orientation, gripper, joints
+        eps = np.column_stack([rng.normal(0.0, noise, (n, 2)), rng.normal(0.0, noise, (n, 2)),
+                               rng.normal(0.0, noise, n), rng.normal(0.0, noise, (n, 5))])
+    else:
+        eps = np.zeros((n, NOISE_COLUMNS))
+    return features_with_noise(sc, tip, base, qpos, eps)
+
+
+NOISE_COLUMNS = 10   # feature noise per frame: position 2, orientation 2, gripper 1, joints 5
+
+
+def features_with_noise(sc: scene_mod.Scene, tip: np.ndarray, base: np.ndarray, qpos: np.ndarray,
+                        eps: np.ndarray) -> np.ndarray:
+    """:func:`features` with the recording noise given, one row of :data:`NOISE_COLUMNS` a frame (so a
+    closed-loop episode, recorded an instance at a time, draws each frame's noise once)."""
+    pos = sc.normalise(tip) + eps[:, 0:2]
     vel = np.vstack([np.zeros((1, 2)), np.diff(pos, axis=0)])
     dvec = sc.camera.project(tip) - sc.camera.project(base)
-    dvec = dvec / np.linalg.norm(dvec, axis=1, keepdims=True) + eps(n, 2)
+    dvec = dvec / np.linalg.norm(dvec, axis=1, keepdims=True) + eps[:, 2:4]
     dvec = dvec / np.linalg.norm(dvec, axis=1, keepdims=True)
     eng = sc.warp.engaged(pos[:, 0], pos[:, 1])
     q = qpos[:, sc.qadr]
     lo, hi = sc.joint_range[5]
-    grip = np.clip((q[:, 5] - lo) / (hi - lo) + eps(n), 0.0, 1.0)
-    joints = q[:, :5] + eps(n, 5)
+    grip = np.clip((q[:, 5] - lo) / (hi - lo) + eps[:, 4], 0.0, 1.0)
+    joints = q[:, :5] + eps[:, 5:10]
     return np.column_stack([pos, vel, dvec, eng, grip, joints]).astype(np.float32)
 
 

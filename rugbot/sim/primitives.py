@@ -91,13 +91,15 @@ class Library:
         self.rest = self.ik.solve(Target(tuple(knot.world(rest, scene.warp.p, 0, scene.warp_z)), TILT, 0.0,
                                          f"RESET point '{rest.name}' (the rest pose)"), self._pair_seed(scene.warp.p.n_pairs - 1))
 
-    def target(self, wp: Waypoint, pair: int, label: str) -> Target:
+    def target(self, wp: Waypoint, pair: int, label: str, shift_u: float = 0.0) -> Target:
         p = self.knot.world(wp.via, self.scene.warp.p, pair, self.scene.warp_z)
+        p[0] += shift_u
         return Target(tuple(float(x) for x in p), wp.tilt, wp.roll, label)
 
     @lru_cache(maxsize=None)
-    def plan(self, label: SubAction, pair: int) -> JointPlan:
-        """Joint-space waypoints of ``label`` at ``pair`` (IKError, naming the point, if any is unreachable)."""
+    def plan(self, label: SubAction, pair: int, shift_u: float = 0.0) -> JointPlan:
+        """Joint-space waypoints of ``label`` at ``pair`` (IKError, naming the point, if any is unreachable);
+        ``shift_u`` moves every point that far along the row (metres; a closed-loop fault, else 0)."""
         a = SubAction(label)
         wps = waypoints(a, self.scene.warp.p, self.knot)
         q = self._pair_seed(pair)
@@ -105,7 +107,7 @@ class Library:
         prev = None
         for i, wp in enumerate(wps):
             name = f"{a.name} point {i} '{wp.via.name}' at pair {pair}"
-            tgt = self.target(wp, pair, name)
+            tgt = self.target(wp, pair, name, shift_u)
             if prev is not None:   # straight lines between the knot's points (a Cartesian move), not joint-space arcs
                 (p0, t0, w0), p1 = prev, np.array(tgt.tip)
                 n = int(np.ceil(np.linalg.norm(p1 - p0) / CARTESIAN_STEP_M))
