@@ -192,5 +192,5 @@ closed_loop:                # notebook 11, the classifier as the knot FSM's sens
   models: [logreg_window, conv1d, transformer]
   sensors: [robot, observer]
   bootstrap: 1000
-  video_frames: 400         # 20 s of the example episode, around its first detected fault
-  video_width: 480
+  video_frames: 240         # 12 s of the example episode, from a little before its first detected fault
+  video_width: 320          # OSMesa: 240 frames at 320 px took 85 s here, 400 at 480 px 2.5 min (a 2-core EPYC, loaded)

@@ -709,7 +709,9 @@ def _fmt(v: float, ci: tuple[float, float], digits: int = 2) -> str:
 
 def summary(out: Outcome, params: Params) -> pd.DataFrame:
     """One row per supervisor on the test episodes: knots tied per episode, fault-detection recall and
-    precision, latency, false redos per episode and frames per tied knot against the oracle's, each
+    precision, latency, false redos per episode and their rate (the share of the instances done right
+    that it redid: the recall a supervisor redoing at random would have), and frames per tied knot
+    against the oracle's, each
     with a 95% interval over episodes (percentile bootstrap, ``closed_loop.bootstrap``)."""
     cp = params.closed_loop
     inst = out.instances[(out.instances["split"] == "test") & out.instances["judged"]]
@@ -722,6 +724,7 @@ def summary(out: Outcome, params: Params) -> pd.DataFrame:
             "tp": e.apply(lambda d: int((~d["ok"] & d["redo"]).sum()), include_groups=False),
             "fp": e.apply(lambda d: int((d["ok"] & d["redo"]).sum()), include_groups=False),
             "fn": e.apply(lambda d: int((~d["ok"] & ~d["redo"]).sum()), include_groups=False),
+            "tn": e.apply(lambda d: int((d["ok"] & ~d["redo"]).sum()), include_groups=False),
             "lat": e.apply(lambda d: float((d["end"] - d["onset"])[~d["ok"] & d["redo"]].sum()), include_groups=False),
         })
     oracle = eps[eps["supervisor"] == "oracle"].set_index("episode")
@@ -730,7 +733,7 @@ def summary(out: Outcome, params: Params) -> pd.DataFrame:
     for k, cfg in enumerate(out.configs):
         ep = eps[eps["supervisor"] == cfg.name].set_index("episode").sort_index()
         d = per[cfg.name].reindex(ep.index).fillna(0)
-        arr = np.column_stack([ep["knots_tied"], ep["frames"], d["tp"], d["fp"], d["fn"], d["lat"]]).astype(float)
+        arr = np.column_stack([ep["knots_tied"], ep["frames"], d["tp"], d["fp"], d["fn"], d["lat"], d["tn"]]).astype(float)
         seed = params.seed + k
         ratio = lambda a: (a[:, 1].sum() / max(a[:, 0].sum(), 1)) / o_rate   # noqa: E731
         rec = lambda a: a[:, 2].sum() / (a[:, 2].sum() + a[:, 4].sum()) if (a[:, 2].sum() + a[:, 4].sum()) else np.nan  # noqa: E731
@@ -738,13 +741,16 @@ def summary(out: Outcome, params: Params) -> pd.DataFrame:
         lat = lambda a: a[:, 5].sum() / a[:, 2].sum() if a[:, 2].sum() else np.nan  # noqa: E731
         tied = lambda a: a[:, 0].mean()   # noqa: E731
         fpe = lambda a: a[:, 3].mean()    # noqa: E731
+        fpr = lambda a: a[:, 3].sum() / (a[:, 3].sum() + a[:, 6].sum()) if (a[:, 3].sum() + a[:, 6].sum()) else np.nan  # noqa: E731
         val = lambda f: _fmt(f(arr), _boot(arr, f, cp.bootstrap, seed))   # noqa: E731
         rows.append({"Supervisor": cfg.name, "Sensor": cfg.sensor or ("ground truth" if cfg.kind == "oracle" else "none"),
                      "Threshold": "" if cfg.kind != "classifier" else f"{th[cfg.name]:.2f}",
                      "Knots tied / episode": val(tied), "Detection recall": val(rec), "Detection precision": val(prec),
                      "Latency (frames)": _fmt(lat(arr), _boot(arr, lat, cp.bootstrap, seed), 1),
-                     "False redos / episode": val(fpe), "Time per tied knot vs oracle": val(ratio),
-                     "tied": tied(arr), "recall": rec(arr), "precision": prec(arr), "episodes": len(arr)})
+                     "False redos / episode": val(fpe), "False-redo rate": val(fpr),
+                     "Time per tied knot vs oracle": val(ratio),
+                     "tied": tied(arr), "recall": rec(arr), "precision": prec(arr), "false_redo_rate": fpr(arr),
+                     "time_ratio": ratio(arr), "episodes": len(arr)})
     return pd.DataFrame(rows)
 
 
@@ -842,7 +848,8 @@ def plot_timeline(ex: Example):
     return fig
 
 
-def write_video(ex: Example, path, params: Params, n_frames: int | None = None, width: int | None = None) -> "Path | None":
+def write_video(ex: Example, path, params: Params, n_frames: int | None = None, width: int | None = None,
+                progress: bool = True) -> "Path | None":
     """A rendered mp4 (20 fps, mp4v, written atomically) of ``n_frames`` frames of the example episode from
     a little before its first detected fault: the arm from the wide camera, the commanded and the recognised
     sub-action drawn on each frame, and the fault and redo when they happen. The yarn is not drawn."""
@@ -886,7 +893,7 @@ def write_video(ex: Example, path, params: Params, n_frames: int | None = None, 
                 img, text, (int(org[0] * z), int(org[1] * z)), cv2.FONT_HERSHEY_SIMPLEX, size * z, colour,
                 max(1, int(round(z))), cv2.LINE_AA)
             try:
-                for f in range(a, b):
+                for f in bar(range(a, b), desc=f"render {path.name}", unit="frame", disable=not progress):
                     img = cv2.cvtColor(rend.frame(ep, f, "wide", yarn_on=False), cv2.COLOR_RGB2BGR)
                     c = int(cmd[f])
                     put(img, f"commanded {NAMES[c]}", (8, 20), COLOURS_BGR[c])
@@ -910,24 +917,27 @@ def describe(table: pd.DataFrame, faults: pd.DataFrame) -> str:
     o, ora = t.loc["open loop"], t.loc["oracle"]
     clf = t[~t.index.isin(["open loop", "oracle"])]
     best = clf.sort_values(["tied", "recall"], ascending=False).iloc[0]
-    prec = f" at precision {best['precision']:.0%}" if np.isfinite(best["precision"]) else ""
-    parts = [f"Open loop ties {o['tied']:.2f} knots an episode and the oracle {ora['tied']:.2f} (of "
-             f"{t['episodes'].iloc[0]} test episodes); the best classifier supervisor, {best.name}, ties {best['tied']:.2f}, "
-             f"redoing {best['recall']:.0%} of the instances done wrong{prec}."]
-    worse = clf[clf["tied"] < o["tied"]]
-    if len(worse):
-        parts.append(f"{len(worse)} of the {len(clf)} classifier supervisors tie fewer knots than open loop "
-                     f"({', '.join(worse.index)}): they are worse than no supervisor.")
-    else:
-        parts.append(f"None of the {len(clf)} classifier supervisors ties fewer knots than open loop.")
+    pct = lambda v: f"{v:.0%}" if np.isfinite(v) else "n/a"   # noqa: E731
+    parts = [f"Over {t['episodes'].iloc[0]} test episodes, open loop ties "
+             f"{o['tied']:.2f} knots an episode and the oracle {ora['tied']:.2f}. The classifier supervisor that ties the "
+             f"most, {best.name}, ties {best['tied']:.2f}: it redoes {pct(best['recall'])} of the instances done wrong and "
+             f"{pct(best['false_redo_rate'])} of those done right, and takes {best['time_ratio']:.1f}x the oracle's "
+             "time per tied knot."]
+    if np.isfinite(best["false_redo_rate"]) and best["recall"] - best["false_redo_rate"] < 0.1:
+        parts.append("Redoing at random at that rate would catch as many: its redos tie more knots only by doing "
+                     "more attempts.")
+    worse = clf[clf["tied"] < o["tied"] - 1e-9]
+    parts.append(f"{len(worse)} of the {len(clf)} classifier supervisors tie fewer knots than open loop"
+                 + (f" ({', '.join(worse.index)})." if len(worse) else "."))
     f = faults.set_index("supervisor")
-    if best.name in f.index:
-        rate = {k: float(str(v).split()[0]) for k, v in f.loc[best.name].items() if str(v) and k in FAULT_KINDS}
-        if rate:
-            parts.append(f"By fault kind, {best.name} redid the failed instances of " +
-                         "; ".join(f"{k.replace('_', ' ')} {f.loc[best.name, k]}" for k in rate) + ".")
-            lo = min(rate, key=rate.get)
-            if rate[lo] < 0.5:
-                parts.append(f"It misses most {lo.replace('_', ' ')} faults: the sub-action is still recognised as "
-                             "the one commanded, so a classifier of sub-actions cannot tell it was done wrong.")
+    for sensor in ("robot", "observer"):
+        rows = clf[clf["Sensor"] == sensor]
+        if rows.empty:
+            continue
+        name = rows.sort_values(["tied", "recall"], ascending=False).index[0]
+        kinds = [k for k in FAULT_KINDS if k in f.columns and str(f.loc[name, k])]
+        if kinds:
+            parts.append(f"With the {sensor}'s features ({name}), the failed instances redone by fault kind: " +
+                         "; ".join(f"{k.replace('_', ' ')} {f.loc[name, k]}" for k in kinds) +
+                         f", against {pct(t.loc[name, 'false_redo_rate'])} of the instances done right.")
     return " ".join(parts)

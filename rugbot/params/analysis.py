@@ -229,8 +229,8 @@ class ClosedLoopParams(_Section):
     sensors: tuple[Literal["robot", "observer"], ...] = Field(("robot", "observer"), min_length=1,
                                                               description="robot: all 13 features; observer: x, y, vx, vy, engaged")
     bootstrap: int = Field(1000, ge=0, le=100_000, description="episode resamples for the 95% intervals")
-    video_frames: int = Field(400, ge=0, le=100_000, description="frames of the example episode in closed_loop_episode.mp4 (0: none)")
-    video_width: int = Field(480, ge=64, le=1920, description="the video's width (pixels; height 3/4 of it)")
+    video_frames: int = Field(240, ge=0, le=100_000, description="frames of the example episode in closed_loop_episode.mp4 (0: none)")
+    video_width: int = Field(320, ge=64, le=1920, description="the video's width (pixels; height 3/4 of it)")
 
     @field_validator("stall_phase")
     @classmethod
