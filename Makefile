@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.rugbot-installed
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup osmesa paper quick test lock
+.PHONY: setup osmesa chromium paper quick test lock
 
 setup: $(STAMP) osmesa
 
@@ -28,6 +28,14 @@ osmesa:
 	  echo "installing libosmesa6 (headless OpenGL for MuJoCo rendering)"; \
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq libosmesa6 >/dev/null; }
+
+# The browser test (tests/test_browser.py) drives JupyterLab in Debian's Chromium; make test runs it
+# when Chromium is there and skips it otherwise. Not part of setup; .ci/run calls it, so CI always has it.
+chromium:
+	@command -v chromium >/dev/null || { \
+	  echo "installing chromium (tests/test_browser.py drives JupyterLab in it)"; \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium >/dev/null; }
 
 # --log-output: the master's progress lines (each section's start and end, each finished run,
 # each epoch) in the terminal; --no-progress-bar: those lines replace papermill's cell counter.
