@@ -20,7 +20,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rugbot.recordings.labels import LabelError, read_boundaries, read_review, write_boundaries, write_review
+from rugbot.recordings.labels import (LabelError, fsm_violations, read_boundaries, read_review, write_boundaries,
+                                     write_review)
 from rugbot.taxonomy import ABBREVS, COLOURS, COLOURS_BGR, NAMES, SubAction, label_of
 
 
@@ -134,6 +135,10 @@ class LabelSession:
             return [f"frames 0..{min(self.starts) - 1} have no label (mark frame 0)"]
         return []
 
+    def order_warnings(self) -> list[str]:
+        """The orders the knot FSM forbids (saved all the same: a person may label what happened)."""
+        return fsm_violations(self.rows())
+
     def save(self, path: str | Path) -> Path:
         """Write the boundary file and read it back through the loader's checks."""
         bad = self.problems()
@@ -228,7 +233,8 @@ def labelling_widget(video: str | Path, labels_path: str | Path, clip: str | Non
 
     def do_save(_):
         try:
-            status.value = f"saved {session.save(labels_path)}"
+            status.value = f"saved {session.save(labels_path)}" + "".join(
+                f"; <b>warning: {w}</b>" for w in session.order_warnings())
         except LabelError as e:
             status.value = f"<b>{e}</b>"
     save.on_click(do_save)

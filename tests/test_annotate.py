@@ -211,3 +211,17 @@ def test_unconfirmed_prelabels_are_warned_when_a_clip_is_read(tmp_path, caplog):
     with caplog.at_level("WARNING", logger="rugbot.recordings"):
         _warn_unreviewed(str(path), "c")
     assert caplog.text == ""
+
+
+def test_an_order_the_fsm_forbids_is_saved_with_its_warning_named(tmp_path):
+    """The labelling tool saves what a person saw, and names each transition the knot FSM forbids."""
+    from rugbot.recordings.labels import read_boundaries
+    s = LabelSession("a", 30)
+    for f, lab in ((0, "GRASP"), (10, "PULL"), (20, "BEAT")):
+        s.mark(f, lab)
+    assert s.order_warnings() == ["rows 1-2: GRASP then PULL is not a transition of the FSM (Figure 3; frame 10)"]
+    path = s.save(tmp_path / "a.labels.csv")
+    assert read_boundaries(path, n_frames=30, clip="a", fsm="ignore") == [(0, 9, 0), (10, 19, 3), (20, 29, 4)]
+    s.mark(10, "LOOP_R")
+    s.mark(15, "LOOP_L")
+    assert s.order_warnings() == ["rows 3-4: LOOP_L then BEAT is not a transition of the FSM (Figure 3; frame 20)"]

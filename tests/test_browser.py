@@ -465,8 +465,8 @@ def _row(start: int, end: int, name: str) -> str:
 def test_a_person_labels_a_clip_and_reviews_prelabels_in_the_labelling_tool(lab, browser, shots, quick_cache, monkeypatch):
     from rugbot import cli, grid, params, recordings, runs
     from rugbot.data import frame_table
-    from rugbot.recordings.labels import read_boundaries, read_review
-    from rugbot.taxonomy import ABBREVS, NAMES
+    from rugbot.recordings.labels import fsm_violations, read_boundaries, read_review
+    from rugbot.taxonomy import ABBREVS, NAMES, is_allowed
 
     monkeypatch.setenv("RUGBOT_CACHE", str(quick_cache))
     P = params.load("quick")
@@ -511,6 +511,21 @@ def test_a_person_labels_a_clip_and_reviews_prelabels_in_the_labelling_tool(lab,
     saved = lab.root / "clips" / "hand" / "mine.labels.csv"
     assert read_boundaries(saved, n_frames=tool.n, clip="mine", fsm="refuse") == truth     # the loader's checks
     tool.shot(shots / "labelling_by_hand.png")
+
+    # an order the knot FSM forbids is saved (a person labels what happened), with a one-line warning in the page
+    s2, _, l2 = truth[2]
+    wrong = next(b for b in range(len(NAMES)) if b not in (l1, l2) and not is_allowed(l1, b))
+    tool.scrub_to(s2)
+    tool.press(label[wrong])
+    tool.press("save", expect_status="warning")
+    warned = fsm_violations([r if i != 2 else (r[0], r[1], wrong) for i, r in enumerate(truth)])
+    assert warned[0] == f"rows 2-3: {NAMES[l1]} then {NAMES[wrong]} is not a transition of the FSM (Figure 3; frame {s2})"
+    assert tool.status() == "saved clips/hand/mine.labels.csv" + "".join(f"; warning: {w}" for w in warned), tool.status()
+    assert tool.w.locator(".widget-html-content b").count() == len(warned)
+    tool.press(label[l2])                                            # put right again
+    tool.press("save")
+    assert tool.status() == "saved clips/hand/mine.labels.csv", tool.status()
+    assert read_boundaries(saved, n_frames=tool.n, clip="mine", fsm="refuse") == truth
     hand_s = time.time() - t0
 
     # pre-labels from the quick profile's windowed LogReg (section 04's; stored by the quick paper run,

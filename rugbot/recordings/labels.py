@@ -100,14 +100,17 @@ def read_boundaries(path: str | Path, n_frames: int | None = None, clip: str | N
     if n_frames is not None and rows[-1][1] != n_frames - 1:
         raise LabelError(f"{path}: row {len(rows)}: gap: frames {rows[-1][1] + 1}..{n_frames - 1} at the clip end have no label")
     if fsm != "ignore":
-        bad = [(i, a, b) for i, ((_, _, a), (_, _, b)) in enumerate(zip(rows, rows[1:]), start=1) if not is_allowed(a, b)]
-        for i, a, b in bad:
-            msg = (f"{path}: rows {i}-{i + 1}: {NAMES[a]} then {NAMES[b]} is not a transition of the FSM "
-                   f"(Figure 3; frame {rows[i][0]})")
+        for msg in fsm_violations(rows):
             if fsm == "refuse":
-                raise LabelError(msg)
-            log.warning(msg)
+                raise LabelError(f"{path}: {msg}")
+            log.warning(f"{path}: {msg}")
     return rows
+
+
+def fsm_violations(rows: list[tuple[int, int, int]]) -> list[str]:
+    """One line per pair of consecutive segments whose order the knot FSM (Figure 3) forbids."""
+    return [f"rows {i}-{i + 1}: {NAMES[a]} then {NAMES[b]} is not a transition of the FSM (Figure 3; frame {rows[i][0]})"
+            for i, ((_, _, a), (_, _, b)) in enumerate(zip(rows, rows[1:]), start=1) if not is_allowed(a, b)]
 
 
 def frame_labels(rows: list[tuple[int, int, int]]) -> np.ndarray:
