@@ -694,8 +694,11 @@ def _boot(values: np.ndarray, stat, n_boot: int, seed: int) -> tuple[float, floa
     if n_boot <= 0 or len(values) < 2:
         return float("nan"), float("nan")
     rng = np.random.default_rng(seed)
-    b = [stat(values[rng.integers(0, len(values), len(values))]) for _ in range(n_boot)]
-    lo, hi = np.nanpercentile(b, [2.5, 97.5])
+    b = np.array([stat(values[rng.integers(0, len(values), len(values))]) for _ in range(n_boot)], dtype=float)
+    b = b[np.isfinite(b)]                  # a resample with nothing to measure (no redo: no precision)
+    if not len(b):
+        return float("nan"), float("nan")
+    lo, hi = np.percentile(b, [2.5, 97.5])
     return float(lo), float(hi)
 
 

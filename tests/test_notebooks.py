@@ -129,7 +129,7 @@ def test_notebook_11_scores_every_supervisor_and_writes_its_episode(quick_paper)
     assert ok and n == p.closed_loop.video_frames
     report = (quick_paper / "REPRODUCTION.md").read_text()
     tail = report[report.index("## Closed loop in simulation (notebook 11)"):]
-    assert "Open loop ties" in tail and "the oracle" in tail
+    assert "open loop ties" in tail and "the oracle" in tail and "of the 12 classifier supervisors" in tail
 
 
 def test_master_notebook_runs_every_section_in_the_quick_profile(quick_paper):
