@@ -48,8 +48,11 @@ quick: setup
 	@mkdir -p out/quick/executed
 	$(PAPERMILL) notebooks/00_paper.ipynb out/quick/executed/00_paper.ipynb -p profile quick
 
+# Two processes (pytest-xdist): the tests of the session's quick paper run in one, the rest in the other.
+TEST_WORKERS ?= 2
+
 test: setup
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup tests
 
 # Regenerate environment.lock from the ranges in pyproject.toml (CPython 3.11, Linux x86-64).
 lock:

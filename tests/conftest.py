@@ -56,3 +56,12 @@ def problem():
     w, y = from_frame_table(df, 11), df["label"].to_numpy()
     tr, te = (df["split"] == "train").to_numpy(), (df["split"] == "test").to_numpy()
     return w.subset(tr), y[tr], w.subset(te), y[te]
+
+
+def pytest_collection_modifyitems(config, items):
+    """With pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``), every test that reads the
+    session's quick paper run or its cache goes to one worker, so that run is made once; the other
+    tests share the other worker. Without xdist the mark does nothing."""
+    for item in items:
+        if {"quick_paper", "quick_cache"} & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group("quick"))
