@@ -26,7 +26,6 @@ from rugbot.gl import headless  # noqa: E402
 
 headless()
 
-import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from rugbot import beyond, closed_loop as C, data, models, params as P, runs  # noqa: E402

@@ -52,13 +52,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import mujoco
 import mujoco.rollout
 import numpy as np
 import pandas as pd
 
-from rugbot import metrics
 from rugbot.errors import RugbotError
 from rugbot.features import FEATURE_NAMES, ablation_mask
 from rugbot.params import Params
@@ -346,6 +346,7 @@ class Classifier(Supervisor):
         self.read = 0                    # frames read so far (checked finite)
         self.alpha = None
         self.reset_at = -1
+        self._redo_pending = False
         self.cls = np.zeros(0, np.int64)         # the class of every fed frame
         self.belief = np.zeros((0, 7))           # filter posterior (raw: the model's probabilities)
 
@@ -353,8 +354,6 @@ class Classifier(Supervisor):
         if self._redo_pending:           # the first frame after a redo decision: the filter starts afresh
             self.reset_at = inst.start
         self._redo_pending = False
-
-    _redo_pending = False
 
     def _read(self, x: np.ndarray, t: int) -> None:
         """Read frames up to t (inclusive), refusing a non-finite one by name."""
@@ -475,15 +474,6 @@ class EpisodeResult:
     frames: int
     seconds: float
     cell: Cell | None = None
-
-    def counts(self) -> dict:
-        judged = [i for i in self.instances if i.label in JUDGED]
-        tp = sum(1 for i in judged if not i.ok and i.redo)
-        fp = sum(1 for i in judged if i.ok and i.redo)
-        fn = sum(1 for i in judged if not i.ok and not i.redo)
-        lat = [i.end - i.onset for i in judged if not i.ok and i.redo]
-        return {"tp": tp, "fp": fp, "fn": fn, "latency": lat, "faults": sum(1 for i in judged if i.fault is not None),
-                "natural": sum(1 for i in judged if not i.ok and i.fault is None)}
 
 
 def context(params: Params) -> E.Context:
@@ -852,12 +842,11 @@ def plot_timeline(ex: Example):
 
 
 def write_video(ex: Example, path, params: Params, n_frames: int | None = None, width: int | None = None,
-                progress: bool = True) -> "Path | None":
+                progress: bool = True) -> Path | None:
     """A rendered mp4 (20 fps, mp4v, written atomically) of ``n_frames`` frames of the example episode from
     a little before its first detected fault: the arm from the wide camera, the commanded and the recognised
     sub-action drawn on each frame, and the fault and redo when they happen. The yarn is not drawn."""
     import cv2
-    from pathlib import Path
 
     from rugbot.cache import atomic_path
     from rugbot.sim.render import Renderer
