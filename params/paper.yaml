@@ -177,7 +177,7 @@ sensitivity:                # notebook 10, why ours differs (rugbot/diagnostics.
   models: [logreg_frame, logreg_window, transformer]
   ablation_regimes: [mixed] # Table 3's single-group ablations trained in these regimes
 
-closed_loop:                # notebook 11, the classifier as the knot FSM's sensor in simulation (rugbot/closed_loop.py)
+closed_loop:                # notebook 11, the classifier as the knot FSM's sensor in simulation (rugbot/closed_loop/)
   val_episodes: 10          # the recognition thresholds are chosen on these ...
   test_episodes: 30         # ... and every supervisor is scored on these (other episodes)
   joint_noise_rad: 0.002    # the arm's placement error here: an STS3215 holds to a step or two of 0.0015 rad

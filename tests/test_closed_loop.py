@@ -164,3 +164,13 @@ def test_the_knot_ledger_ties_a_knot_only_through_grasp_wraps_pull_and_beat():
               inst(A.LOOP_R), inst(A.LOOP_L), inst(A.PULL), inst(A.BEAT)):
         led.apply(i)
     assert not led.tied                                       # the yarn is gone: wrapping again without a GRASP ties nothing
+
+
+def test_at_the_training_datas_joint_noise_the_knot_is_never_done_right():
+    """Why the closed loop has its own, small placement error: at sim.joint_noise_rad the knot's
+    millimetre tolerances are missed, at closed_loop.joint_noise_rad they are met."""
+    t = C.placement(params.load("quick", {"sim.feature_noise": 0.0}), 1).set_index("rad")
+    small, large = params.load("quick").closed_loop.joint_noise_rad, params.load("quick").sim.joint_noise_rad
+    done = {r: tuple(map(int, t.loc[r, "instances done right"].split("/"))) for r in (small, large)}
+    assert done[small][0] == done[small][1] > 0 and t.loc[small, "knots tied"] == "2/2"
+    assert done[large][0] < done[large][1] / 2 and t.loc[large, "knots tied"] == "0/2"
