@@ -194,3 +194,13 @@ closed_loop:                # notebook 11, the classifier as the knot FSM's sens
   bootstrap: 1000
   video_frames: 240         # 12 s of the example episode, from a little before its first detected fault
   video_width: 320          # OSMesa: 240 frames at 320 px took 85 s here, 400 at 480 px 2.5 min (a 2-core EPYC, loaded)
+
+data_volume:                # notebook 12, kinematics against appearance on equal data (§5.4 limitation 3, §5.5); rugbot/data_volume.py
+  sizes: [700, 1400, 2800, 5600, 11200]   # training frames, doubling so mixed(n)'s real half is a real_only size; the paper's
+                            # vision rows had ~3.5K; 11,200 ~ every real training frame (11,496)
+  sim_share: 0.5            # mixed: half rendered sim frames, half real (the real half is real_only's at half the size)
+  render_episodes: 12       # the render budget, chosen for time: 12 episodes ...
+  render_every: 2           # ... every 2nd frame: 5,670 frames, enough for the largest mixed size's 5,600
+  models: [logreg_window, conv1d, transformer]
+  domain_frames: 3000       # frames of each domain for the HOG domain classifier
+  bootstrap: 1000

@@ -56,3 +56,11 @@ closed_loop:
   bootstrap: 50
   video_frames: 40
   video_width: 160
+
+data_volume:
+  sizes: [40, 80, 160, 320]
+  render_episodes: 2        # two recordings, so the domain classifier's folds can be grouped
+  render_every: 6           # 214 frames, enough for the largest mixed size's 160
+  models: [logreg_window, transformer]
+  domain_frames: 200
+  bootstrap: 50

@@ -22,7 +22,7 @@ from rugbot import runs
 from rugbot.params import Params
 from rugbot.runs import RunResult, RunSpec
 
-SECTIONS = ("table2", "table3", "table4", "real_only_models", "seeds", "confusion", "closed_loop")
+SECTIONS = ("table2", "table3", "table4", "real_only_models", "seeds", "confusion", "closed_loop", "data_volume")
 
 
 class GridError(RugbotError, RuntimeError):
@@ -52,6 +52,9 @@ def section_specs(params: Params, frame_table: pd.DataFrame, section: str) -> di
         from rugbot.closed_loop import SENSORS
         cl = params.closed_loop
         return {(m, sensor): spec(m, "mixed", SENSORS[sensor]) for sensor in cl.sensors for m in cl.models}
+    if section == "data_volume":   # notebook 12's curves: each model on the same frames at each size
+        from rugbot.data_volume import specs
+        return specs(params, frame_table)
     raise ValueError(f"unknown section {section!r} (allowed: {', '.join(SECTIONS)})")
 
 

@@ -166,6 +166,7 @@ def write(params: Params, frame_table: pd.DataFrame, out_dir: str | Path, source
         to_markdown(c),
         *beyond_section(out_dir),
         *closed_loop_section(out_dir),
+        *data_volume_section(params, out_dir),
         *sensitivity_section(params, out_dir, c),
     ]
     return write_text(Path(out_dir) / "REPRODUCTION.md", "\n".join(text))
@@ -200,6 +201,24 @@ def closed_loop_section(out_dir) -> list[str]:
     return lines + ["The paper's fifth limitation: no closed-loop evaluation. Here stored classifiers are the knot "
                     "FSM's sensor for the simulated SO-101, with injected faults (`closed_loop.md`, "
                     "`closed_loop_faults.md`, figure `closed_loop`).", "", describe(t, f)]
+
+
+def data_volume_section(params: Params, out_dir) -> list[str]:
+    """Beyond the paper, its limitation 3: notebook 12's equal-data curves in plain words (none: not run)."""
+    from rugbot.data_volume import describe
+
+    table, gap = (Path(out_dir) / f"{n}.csv" for n in ("data_volume", "data_volume_domain"))
+    lines = ["", "## Kinematics against appearance on equal data (notebook 12)", ""]
+    if not table.exists():
+        return lines + ["Not run (notebook 12 writes `data_volume`)."]
+    t = pd.read_csv(table, keep_default_na=False, na_values=[""])
+    g = pd.read_csv(gap) if gap.exists() else None
+    dv = params.data_volume
+    return lines + [f"The paper's third limitation: its vision rows learn from ~3.5K frames, its kinematic rows from 295K windows. "
+                    f"Here every model learns from the same frames at {', '.join(f'{s:,}' for s in dv.sizes)} training frames, "
+                    f"real only or with {dv.sim_share:.0%} of them rendered sim frames ({dv.render_episodes} sim episodes "
+                    f"rendered, every {dv.render_every} frames), scored on every real test frame (`data_volume.md`, figure "
+                    "`data_volume`).", "", describe(t, g, dv.sim_share)]
 
 
 def sensitivity_section(params: Params, out_dir, claims_table: pd.DataFrame | None = None) -> list[str]:

@@ -19,6 +19,7 @@ cores when ``workers`` is 1.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -139,6 +140,8 @@ class RunSpec:
     subsample_seed: int
     data_hash: str
     version: int = STORE_VERSION
+    train_subset: dict | None = None   # notebook 12's training frames (rugbot.data_volume.training_rows); None: every train window
+
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -151,6 +154,8 @@ class RunSpec:
         """The spec as JSON-friendly values (what the key hashes and a stored result keeps)."""
         d = {f.name: copy.deepcopy(getattr(self, f.name)) for f in fields(self)}
         d["train"] = self.train.key() if self.train is not None else {}
+        if d["train_subset"] is None:   # absent unless set: every other run keeps the key it had
+            del d["train_subset"]
         return d
 
     @property
@@ -309,6 +314,9 @@ def datasets(spec: RunSpec, frame_table: pd.DataFrame, name: str = "frame table"
     out = []
     for part in ("train", "val", "test"):
         r = np.flatnonzero(rows[part])
+        if part == "train" and spec.train_subset is not None:
+            from rugbot.data_volume import training_rows
+            r = training_rows(frame_table, rows[part], spec.train_subset, name)
         if part == "train" and spec.max_train_windows and len(r) > spec.max_train_windows:
             rng = np.random.default_rng(spec.subsample_seed)
             r = np.sort(rng.choice(r, spec.max_train_windows, replace=False))
@@ -327,15 +335,14 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
         return cached
     (xtr, ytr, _), (xva, yva, _), (xte, yte, cte) = datasets(spec, frame_table, name)
     t0 = time.perf_counter()
-    if spec.model in models.NEURAL:
-        set_threads(threads)
-    m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress)
-    if hasattr(m, "desc"):
-        m.desc = spec.label()
-    m.fit(xtr, ytr, val=(xva, yva), test=(xte, yte))   # neural runs record the test curve, for the report only
-    proba = m.predict_proba(xte).astype(np.float32)
-    pred = proba.argmax(1)
-    pva = m.predict(xva)
+    with _torch_threads(threads if spec.model in models.NEURAL else 0):
+        m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress)
+        if hasattr(m, "desc"):
+            m.desc = spec.label()
+        m.fit(xtr, ytr, val=(xva, yva), test=(xte, yte))   # neural runs record the test curve, for the report only
+        proba = m.predict_proba(xte).astype(np.float32)
+        pred = proba.argmax(1)
+        pva = m.predict(xva)
     wall = time.perf_counter() - t0
     h = m.history
     hist = asdict(h) if h is not None else {"converged": getattr(m, "converged", None)}
@@ -345,6 +352,22 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
                        history=hist, wall_s=wall, versions=_versions())
     save(result)
     return result
+
+
+@contextlib.contextmanager
+def _torch_threads(threads: int | None):
+    """Train with ``threads`` torch threads (None: all cores; 0: leave them as they are), and give
+    the process its own count back after: a run trained in a notebook's kernel leaves the cells
+    after it the threads they had."""
+    import torch
+    before = torch.get_num_threads()
+    if threads != 0:
+        set_threads(threads)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 _WORKER_TABLE: pd.DataFrame | None = None
@@ -374,7 +397,13 @@ _MODEL_COST = {"logreg_frame": 0.2, "logreg_window": 1.0, "lstm": 5.5, "conv1d":
 def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, progress: bool = True,
              threads: int | None = None) -> list[RunResult]:
     """Results of all ``specs`` in order. Cached ones are read; the rest are trained, in
-    ``workers`` processes with one thread each when ``workers`` > 1 (one run per core)."""
+    ``workers`` processes with one thread each when ``workers`` > 1 (one run per core), or here
+    with ``threads`` torch threads when ``workers`` is 1.
+
+    With ``workers`` > 1 every run trains on one thread, a lone one too (in this process, without
+    a pool): a run's floating-point result depends on its thread count, so it must not depend on
+    how many other runs happen to be missing from the store. A grid stopped part-way and run again
+    trains what is missing and gives the results of one uninterrupted run (tests/test_resume.py)."""
     by_key: dict[str, RunResult] = {}
     todo: dict[str, RunSpec] = {}
     for s in specs:
@@ -390,8 +419,11 @@ def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, 
         cost = {k: n_train[s.regime] * _MODEL_COST[s.model] for k, s in todo.items()}
         done = _Done(cost, len(by_key), progress)
         if workers <= 1 or len(todo) == 1:
+            # a lone run of a pool trains here on the pool's one thread: a run's thread count (which
+            # its bits depend on) follows from the params alone, never from what the store holds
+            lone = threads if workers <= 1 else 1
             for k, s in todo.items():
-                by_key[k] = run(s, frame_table, progress=progress, threads=threads)
+                by_key[k] = run(s, frame_table, progress=progress, threads=lone)
                 done(k, by_key[k])
         else:
             with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),

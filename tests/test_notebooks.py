@@ -65,7 +65,7 @@ def test_a_failing_section_stops_the_run_naming_notebook_and_cell(tmp_out, tmp_p
 
 
 SECTIONS = ("01_taxonomy", "02_tracking", "03_sim", "04_model_comparison", "05_ablation", "06_sim_to_real",
-            "07_seeds", "08_confusion_matrix", "09_beyond", "10_sensitivity", "11_closed_loop")
+            "07_seeds", "08_confusion_matrix", "09_beyond", "10_sensitivity", "11_closed_loop", "12_data_volume")
 
 
 def test_every_claim_that_does_not_hold_says_why(quick_paper, quick_cache, monkeypatch):
@@ -102,6 +102,29 @@ def test_notebook_10_judges_every_variant_and_the_report_closes_with_the_summary
     tail = report[report.index("## Robust, assumption-dependent, or failing everywhere (notebook 10)"):]
     assert all(f"- **{c}** (" in tail for c in (sensitivity.ROBUST, sensitivity.DEPENDENT, sensitivity.FAILS))
     assert all(f"**{v}** (" in tail for v in p.sensitivity.variants)
+
+
+def test_notebook_12_draws_every_curve_on_the_same_test_frames(quick_paper):
+    """Each kinematic model and the HOG row at every size in both regimes, SigLIP marked, the domain
+    classifier, the figures, and the report's paragraph."""
+    from rugbot import data_volume as DV
+    p = params.load("quick")
+    t = pd.read_csv(quick_paper / "data_volume.csv", keep_default_na=False, na_values=[""])
+    ran = t[t["Status"].str.startswith("run")]
+    for model in ran["Model"].unique():
+        for regime in DV.REGIMES:
+            assert sorted(ran[(ran["Model"] == model) & (ran["Regime"] == regime)]["Size"]) == list(p.data_volume.sizes), (model, regime)
+    assert set(ran["kind"]) == {"kinematic", "appearance"} and "HOG + Linear" in set(ran["Model"])
+    assert (t[t["Model"] == "SigLIP + Linear"]["Status"] == "not run (weights)").all()
+    assert ((ran["CI low"] <= ran["Test macro-F1"]) & (ran["Test macro-F1"] <= ran["CI high"])).all()
+    mixed = ran[ran["Regime"] == "mixed"]
+    assert (mixed["Sim frames"] == (mixed["Size"] * p.data_volume.sim_share).round().astype(int)).all()
+    gap = pd.read_csv(quick_paper / "data_volume_domain.csv")
+    assert 0 <= gap["auc"].iloc[0] <= 1
+    for fig in ("data_volume", "data_volume_frames"):
+        assert (quick_paper / f"{fig}.png").stat().st_size > 20_000
+    report = (quick_paper / "REPRODUCTION.md").read_text()
+    assert "## Kinematics against appearance on equal data (notebook 12)" in report and "**At equal data, real frames only:**" in report
 
 
 def test_notebook_11_scores_every_supervisor_and_writes_its_episode(quick_paper):

@@ -22,7 +22,7 @@ from typing import Any
 
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from rugbot.params.analysis import (BeyondParams, ClosedLoopParams, FaultRates, SecondAnnotatorParams,
+from rugbot.params.analysis import (BeyondParams, ClosedLoopParams, DataVolumeParams, FaultRates, SecondAnnotatorParams,
                                     SecondDemonstratorParams, SensitivityParams, VariantParams, VisionParams)
 from rugbot.params.base import PARAMS_DIR, PROFILES, REPO_ROOT, ParamsError, _Section, stable_hash
 from rugbot.params.data import (ARUCO_DICTIONARIES, AssumptionParams, RecordingsParams, SimDurations, SimParams, SplitParams,
@@ -39,7 +39,7 @@ __all__ = ["ARUCO_DICTIONARIES", "ATTENTIONS", "AssumptionParams", "Attention", 
            "DropoutMasks", "ExperimentParams", "FUSED_MAX_FRAMES", "FUSED_MAX_HEAD_DIM", "LSTMParams", "LSTM_KERNELS",
            "LogRegParams", "LstmKernel", "MODELS", "ModelParams", "NEURAL_MODELS", "PARAMS_DIR", "PROFILES", "Params",
            "ParamsError", "Precision", "REGIMES", "REPO_ROOT", "RecordingsParams", "SPEED_OPTIONS", "SecondAnnotatorParams",
-           "SecondDemonstratorParams", "SensitivityParams", "ClosedLoopParams", "FaultRates", "SimDurations", "SimParams", "SplitParams", "SurrogateParams",
+           "SecondDemonstratorParams", "SensitivityParams", "ClosedLoopParams", "DataVolumeParams", "FaultRates", "SimDurations", "SimParams", "SplitParams", "SurrogateParams",
            "TrackingParams", "TrainParams", "TransformerParams", "VariantParams", "VisionParams", "WEIGHTS", "WarpParams", "Weights",
            "WindowParams", "apply_overrides", "faithful_train", "load", "stable_hash"]
 
@@ -60,6 +60,7 @@ class Params(_Section):
     beyond: BeyondParams = BeyondParams()
     sensitivity: SensitivityParams = SensitivityParams()
     closed_loop: ClosedLoopParams = ClosedLoopParams()
+    data_volume: DataVolumeParams = DataVolumeParams()
 
     # where these params came from (set by :func:`load`): a built-in profile file, and the overrides applied
     _builtin: bool = PrivateAttr(default=False)
@@ -81,6 +82,9 @@ class Params(_Section):
                              f"({self.warp.n_pairs}): an episode ties its knots on consecutive pairs of one row")
         n, k = self.warp.n_pairs, self.sim.knots_per_episode
         self.assumptions.check_start(n, k)
+        if self.data_volume.render_episodes > self.sim.episodes:
+            raise ValueError(f"data_volume.render_episodes ({self.data_volume.render_episodes}) exceeds sim.episodes "
+                             f"({self.sim.episodes}): only simulated episodes can be rendered")
         for name, var in self.sensitivity.variants.items():
             self.variant_assumptions(name).check_start(n, k, f"sensitivity.variants.{name}.start_pair")
         if self.train.attention == "fused":

@@ -245,3 +245,31 @@ class ClosedLoopParams(_Section):
         if any(not 0 < t <= 1 for t in v):
             raise ValueError(f"every threshold must be in (0, 1] (got {list(v)})")
         return tuple(sorted(set(v)))
+
+
+class DataVolumeParams(_Section):
+    """Notebook 12, the data-controlled comparison of kinematic and appearance features (paper §5.4
+    limitation 3, §5.5 third direction; :mod:`rugbot.data_volume`).
+
+    Every model is trained on the same frames at each size and scored on every real test frame.
+    ``real_only``: ``size`` real training frames; ``mixed``: ``sim_share`` of them rendered sim
+    frames and the rest real -- the real part is real_only's at the smaller size, so mixed(n) is
+    real_only(n(1 - sim_share)) plus sim frames. The render budget (``render_episodes`` episodes,
+    every ``render_every``-th frame) and the sizes are chosen for time, not for the result."""
+
+    sizes: tuple[int, ...] = Field((700, 1400, 2800, 5600, 11200), min_length=2, max_length=12,
+                                   description="training frames of each point of the curves (the paper's vision rows: ~3.5K)")
+    sim_share: float = Field(0.5, gt=0, lt=1, description="share of rendered sim frames in the mixed regime's training frames")
+    render_episodes: int = Field(12, ge=1, le=100_000, description="sim episodes rendered from the overhead camera (evenly strided over sim.episodes)")
+    render_every: int = Field(2, ge=1, le=1000, description="every k-th frame of a rendered episode is rendered")
+    models: tuple[Literal["logreg_window", "conv1d", "transformer", "lstm", "logreg_frame"], ...] = Field(
+        ("logreg_window", "conv1d", "transformer"), min_length=1, description="kinematic models of the curves")
+    domain_frames: int = Field(3000, ge=10, le=1_000_000, description="frames of each domain for the HOG domain classifier")
+    bootstrap: int = Field(1000, ge=0, le=100_000, description="test-clip resamples for the 95% intervals")
+
+    @field_validator("sizes")
+    @classmethod
+    def _sizes(cls, v):
+        if any(s < 20 or s > 10_000_000 for s in v) or list(v) != sorted(set(v)):
+            raise ValueError(f"must be increasing training sizes, each in 20..10000000 (got {list(v)})")
+        return v

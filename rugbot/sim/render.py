@@ -70,6 +70,7 @@ class Renderer:
         self.data = mujoco.MjData(ctx.scene.model)
         self.r = mujoco.Renderer(ctx.scene.model, height=height, width=width, max_geom=4000)
         self.opt = mujoco.MjvOption()
+        self.shadows = True   # the figures' lit view; rugbot.sim.video renders as the clips are lit (no shadow)
 
     def close(self):
         self.r.close()
@@ -79,6 +80,7 @@ class Renderer:
         d.qpos[:] = ep.qpos[frame]
         mujoco.mj_forward(m, d)
         self.r.update_scene(d, camera=camera, scene_option=self.opt)
+        self.r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.shadows
         if yarn_on:
             _add_polylines(self.r.scene, yarn_polylines(self.ctx, ep, frame))
         return self.r.render().copy()

@@ -205,16 +205,20 @@ def read_video_frames(video: str | Path, wanted) -> tuple[dict[int, np.ndarray],
 
 
 def iter_frames(frames: pd.DataFrame, report: DecodeReport | None = None) -> Iterator[tuple[int, np.ndarray]]:
-    """Yield ``(row position in frames, RGB image)`` clip by clip; failures go into ``report``."""
+    """Yield ``(row position in frames, RGB image)`` clip by clip; failures go into ``report``.
+
+    A row's image is frame ``frame`` of its ``video``, or frame ``video_frame`` where that column
+    exists (a rendered sim episode's mp4 holds every k-th frame: :mod:`rugbot.sim.video`)."""
     report = report if report is not None else DecodeReport()
+    col = "video_frame" if "video_frame" in frames.columns else "frame"
     for video, grp in frames.groupby("video", sort=False):
-        got, failed = read_video_frames(video, grp["frame"].to_numpy())
-        for pos, ep, fr in zip(np.flatnonzero(frames["video"].to_numpy() == video), grp["episode"], grp["frame"]):
+        got, failed = read_video_frames(video, grp[col].to_numpy())
+        for pos, ep, fr, vf in zip(np.flatnonzero(frames["video"].to_numpy() == video), grp["episode"], grp["frame"], grp[col]):
             report.requested += 1
-            if int(fr) in got:
-                yield int(pos), got[int(fr)]
+            if int(vf) in got:
+                yield int(pos), got[int(vf)]
             else:
-                report.skipped.append(f"{ep}:{int(fr)} ({failed.get(int(fr), 'not decoded')})")
+                report.skipped.append(f"{ep}:{int(fr)} ({failed.get(int(vf), 'not decoded')})")
 
 
 _DIGESTS: dict[tuple, str] = {}
@@ -236,7 +240,12 @@ def file_digest(path: str | Path) -> str:
 def frame_identities(frames: pd.DataFrame) -> list[list]:
     """What a cached per-frame result depends on: clip, frame index and the video file's content."""
     digests = {v: file_digest(v) for v in frames["video"].unique()}
-    return [[str(e), int(f), digests[v]] for e, f, v in zip(frames["episode"], frames["frame"], frames["video"])]
+    vf = frames["video_frame"] if "video_frame" in frames.columns else None
+    ids = [[str(e), int(f), digests[v]] for e, f, v in zip(frames["episode"], frames["frame"], frames["video"])]
+    if vf is not None:
+        for row, i in zip(ids, vf):
+            row.append(int(i))
+    return ids
 
 
 def resolve(path: str | os.PathLike) -> Path:

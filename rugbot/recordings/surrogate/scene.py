@@ -43,6 +43,11 @@ SKIN_RGB = (0.86, 0.68, 0.56)     # low saturation: outside the tape's HSV band
 N_YARN_SEG = 8
 
 
+# The lamp beside the overhead camera: the headlight alone (no light of the model's own, no shadow).
+# The sim's rendered frames for notebook 12 are lit the same way (rugbot.sim.video).
+HEADLIGHT = {"ambient": (0.5, 0.5, 0.5), "diffuse": (0.55, 0.55, 0.55), "specular": (0.05, 0.05, 0.05)}
+
+
 def build_model(rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_ids, rig: Rig = Rig(),
                 scene: Scene = Scene()):
     import mujoco
@@ -54,9 +59,8 @@ def build_model(rp: RecordingsParams, wp: WarpParams, dictionary: str, marker_id
     s.visual.quality.offsamples = 0
     s.visual.global_.offwidth = max(rp.width, 640)
     s.visual.global_.offheight = max(rp.height, 480)
-    s.visual.headlight.ambient = [0.5, 0.5, 0.5]
-    s.visual.headlight.diffuse = [0.55, 0.55, 0.55]
-    s.visual.headlight.specular = [0.05, 0.05, 0.05]
+    for k, v in HEADLIGHT.items():
+        setattr(s.visual.headlight, k, list(v))
     G = mujoco.mjtGeom
     wb = s.worldbody
 
