@@ -37,7 +37,7 @@ from rugbot.taxonomy import N_CLASSES
 
 REGIMES = ("real_only", "mixed")
 APPEARANCE = {"hog": "HOG + Linear", "siglip": "SigLIP + Linear"}
-COLUMNS = ("Model", "kind", "Regime", "Size", "Real frames", "Sim frames", "Test macro-F1", "CI low", "CI high", "Status")
+COLUMNS = ("Model", "kind", "Regime", "Size", "Real frames", "Sim frames", "Steps", "Test macro-F1", "CI low", "CI high", "Status")
 
 
 class DataVolumeError(RugbotError, ValueError):
@@ -160,32 +160,62 @@ def frames(params: Params, frame_table: pd.DataFrame, clips, sim_videos: pd.Data
     return out
 
 
-def appearance_rows(params: Params, fr: pd.DataFrame, X: np.ndarray, ok: np.ndarray, model: str) -> list[dict]:
-    """One row per point of the curves for an appearance head on features ``X`` of ``fr`` (``ok``: decoded)."""
+def _fit_predict(X, train: np.ndarray, y: np.ndarray, test: np.ndarray, vp, seed: int) -> tuple[np.ndarray, bool]:
+    """One appearance head (Table 2's HOG row's: ``vision.probe_C``, ``probe_max_iter``, balanced) fitted
+    on rows ``train`` of ``X`` (an array, or the path of one saved with ``np.save``) and its test predictions."""
     from threadpoolctl import threadpool_limits
 
-    from rugbot.metrics import bootstrap_ci, macro_f1
     from rugbot.vision import heads as H
 
-    dv, vp = params.data_volume, params.vision
+    if not isinstance(X, np.ndarray):
+        X = np.load(X, mmap_mode="r")
+    head, converged = H.fit(H.head_from_params("linear", vp, seed), np.asarray(X[train]), y, balanced=vp.balanced)
+    with threadpool_limits(1):
+        return head.predict(np.asarray(X[test], np.float32)), converged
+
+
+def appearance_rows(params: Params, fr: pd.DataFrame, X: np.ndarray, ok: np.ndarray, model: str) -> list[dict]:
+    """One row per point of the curves for an appearance head on features ``X`` of ``fr`` (``ok``: decoded).
+
+    Each head is fitted in one thread; with ``experiments.workers`` > 1 the heads are fitted in that
+    many spawned processes, largest first, reading ``X`` from a memory-mapped copy (the same fits)."""
+    from rugbot.metrics import bootstrap_ci, macro_f1
+
+    dv, vp, workers = params.data_volume, params.vision, params.experiments.workers
     y, dom, order = fr["label"].to_numpy(), fr["domain"].to_numpy(), fr["order"].to_numpy()
-    test = (fr["use"] == "test").to_numpy() & ok
-    rows = []
+    test = np.flatnonzero((fr["use"] == "test").to_numpy() & ok)
+    clips = fr["episode"].to_numpy()[test]
+    rows, jobs = [], {}
     for regime in REGIMES:
         for size in dv.sizes:
             n_real, n_sim = composition(size, regime, dv.sim_share)
             tr = (fr["use"] == "train").to_numpy() & ok & (((dom == "real") & (order < n_real)) | ((dom == "sim") & (order < n_sim)))
-            row = {"Model": APPEARANCE[model], "kind": "appearance", "Regime": regime, "Size": size,
-                   "Real frames": n_real, "Sim frames": n_sim}
+            rows.append({"Model": APPEARANCE[model], "kind": "appearance", "Regime": regime, "Size": size,
+                         "Real frames": n_real, "Sim frames": n_sim})
             if int(((dom == "real") & tr).sum()) < n_real or int(((dom == "sim") & tr).sum()) < n_sim:
-                rows.append({**row, "Status": "not run (fewer decoded frames than the size)"})
-                continue
-            head, converged = H.fit(H.head_from_params("linear", vp, params.seed), X[tr], y[tr], balanced=vp.balanced)
-            with threadpool_limits(1):
-                pred = head.predict(np.asarray(X[test], np.float32))
-            lo, hi = bootstrap_ci(y[test], pred, fr["episode"].to_numpy()[test], n_boot=dv.bootstrap, seed=params.seed)
-            rows.append({**row, "Test macro-F1": macro_f1(y[test], pred), "CI low": lo, "CI high": hi,
-                         "Status": "run" if converged else "run (solver did not converge)"})
+                rows[-1]["Status"] = "not run (fewer decoded frames than the size)"
+            else:
+                jobs[len(rows) - 1] = np.flatnonzero(tr)
+    order_ = sorted(jobs, key=lambda i: -len(jobs[i]))
+    if workers > 1 and len(jobs) > 1:
+        import os
+        import tempfile
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+
+        from rugbot.workers import die_with_parent
+        with tempfile.TemporaryDirectory(prefix="rugbot-dv-") as d:
+            path = os.path.join(d, "X.npy")
+            np.save(path, np.asarray(X, np.float32))
+            with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn"),
+                                     initializer=die_with_parent, initargs=(os.getpid(),)) as ex:
+                got = list(ex.map(_fit_predict, *zip(*[(path, jobs[i], y[jobs[i]], test, vp, params.seed) for i in order_])))
+    else:
+        got = [_fit_predict(X, jobs[i], y[jobs[i]], test, vp, params.seed) for i in order_]
+    for i, (pred, converged) in zip(order_, got):
+        lo, hi = bootstrap_ci(y[test], pred, clips, n_boot=dv.bootstrap, seed=params.seed)
+        rows[i].update({"Test macro-F1": macro_f1(y[test], pred), "CI low": lo, "CI high": hi,
+                        "Status": "run" if converged else "run (solver did not converge)"})
     return rows
 
 
@@ -199,7 +229,7 @@ def _not_run_rows(params: Params, model: str, status: str) -> list[dict]:
 # ---------------------------------------------------------------------------------- the table
 def kinematic_rows(params: Params, frame_table: pd.DataFrame, results: dict) -> list[dict]:
     """One row per point of the curves for each kinematic model (its stored run, or why it did not run)."""
-    from rugbot.models import label as model_label
+    from rugbot.models import NEURAL, label as model_label
 
     rows = []
     for _, pt in plan(params, frame_table).iterrows():
@@ -211,7 +241,10 @@ def kinematic_rows(params: Params, frame_table: pd.DataFrame, results: dict) -> 
                 rows.append({**row, "Status": pt["Status"] or "not run"})
                 continue
             lo, hi = r.ci(params.data_volume.bootstrap, params.seed)
-            rows.append({**row, "Test macro-F1": r.macro_f1, "CI low": lo, "CI high": hi, "Status": "run"})
+            steps = None
+            if m in NEURAL:   # the paper's epochs at every size: a small set is also few optimiser steps
+                steps = params.train.epochs * -(-r.train_windows // params.train.batch_size)
+            rows.append({**row, "Steps": steps, "Test macro-F1": r.macro_f1, "CI low": lo, "CI high": hi, "Status": "run"})
     return rows
 
 
@@ -220,6 +253,7 @@ def run(params: Params, frame_table: pd.DataFrame, clips, results: dict, progres
     from rugbot.sim.video import videos
     from rugbot.vision import appearance, siglip
     from rugbot.vision.frames import resolve
+    from rugbot.vision.table import _rel
     from rugbot.vision.weights import HUB_REPOS, WeightsError, WeightsMissing, locate
 
     vids = videos(params, progress=progress)
@@ -235,8 +269,9 @@ def run(params: Params, frame_table: pd.DataFrame, clips, results: dict, progres
         rows += appearance_rows(params, fr, emb.X, emb.ok, "siglip")
     except (WeightsMissing, WeightsError) as e:
         rows += _not_run_rows(params, "siglip", "not run (weights)")
-        notes.append(f"SigLIP + Linear not run: {e}")
+        notes.append(f"SigLIP + Linear not run: {_rel(e)}. See the README (vision weights) for how to place them.")
     table = pd.DataFrame(rows).reindex(columns=list(COLUMNS))
+    table["Steps"] = pd.Series([None if pd.isna(v) else int(v) for v in table["Steps"]], dtype=object)   # blank where none
     return table, fr, hog, notes
 
 

@@ -163,7 +163,9 @@ class RunSpec:
         return stable_hash(self.as_dict())
 
     def label(self) -> str:
-        return f"{self.model}/{self.regime}/{self.ablation}/seed{self.seed}"
+        sub = self.train_subset
+        frames = f"/{sub['real']}+{sub['sim']}frames" if sub else ""    # notebook 12: real + sim training frames
+        return f"{self.model}/{self.regime}/{self.ablation}/seed{self.seed}{frames}"
 
 
 def make_spec(params: Params, frame_table: pd.DataFrame, model: str, regime: str = "mixed",

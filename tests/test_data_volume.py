@@ -146,3 +146,23 @@ def test_the_plan_says_which_sizes_cannot_run():
     assert plan[("mixed", 40)] == "not run (only 0 rendered sim frames: data_volume.render_episodes, render_every)"
     assert plan[("real_only", 100000)] == "not run (only 600 real training frames)"
     assert set(DV.specs(p, toy.frame_table())) == {(m, "real_only", 40) for m in p.data_volume.models}
+
+
+def test_appearance_heads_fitted_in_two_processes_are_those_fitted_in_one():
+    from rugbot import data_volume as DV
+
+    p = params.load("quick", overrides={"data_volume.sizes": [30, 60], "data_volume.bootstrap": 20})
+    rng = np.random.default_rng(1)
+    n_tr, n_te = 90, 40
+    label = rng.integers(0, 7, n_tr + n_te)
+    label[:7] = label[n_tr:n_tr + 7] = np.arange(7)
+    fr = pd.DataFrame({"label": label, "domain": ["real"] * 60 + ["sim"] * 30 + ["real"] * n_te,
+                       "order": np.r_[np.arange(60), np.arange(30), -np.ones(n_te, int)],
+                       "use": ["train"] * n_tr + ["test"] * n_te,
+                       "episode": [f"c{i % 4}" for i in range(n_tr + n_te)]})
+    X = (rng.normal(size=(n_tr + n_te, 24)) + 2 * np.eye(7, 24)[label]).astype(np.float32)
+    ok = np.ones(len(fr), bool)
+    one = DV.appearance_rows(p.model_copy(update={"experiments": p.experiments.model_copy(update={"workers": 1})}), fr, X, ok, "hog")
+    two = DV.appearance_rows(p.model_copy(update={"experiments": p.experiments.model_copy(update={"workers": 2})}), fr, X, ok, "hog")
+    assert pd.DataFrame(one).equals(pd.DataFrame(two))
+    assert [r["Status"] for r in one] == ["run"] * 4
