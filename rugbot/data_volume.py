@@ -365,8 +365,8 @@ def side_by_side(params: Params, fr: pd.DataFrame, label: int = 1):
     return fig
 
 
-def _at(t: pd.DataFrame, model: str, regime: str, size: int) -> float:
-    v = t[(t["Model"] == model) & (t["Regime"] == regime) & (t["Size"] == size)]["Test macro-F1"]
+def _at(t: pd.DataFrame, model: str, regime: str, size: int, col: str = "Test macro-F1") -> float:
+    v = t[(t["Model"] == model) & (t["Regime"] == regime) & (t["Size"] == size)][col]
     return float(v.iloc[0]) if len(v) and pd.notna(v.iloc[0]) else float("nan")
 
 
@@ -379,29 +379,42 @@ def describe(table: pd.DataFrame, gap: pd.DataFrame | None = None, sim_share: fl
     hog = APPEARANCE["hog"]
     out = []
     sizes = sorted(set(t[(t["Model"] == hog) & (t["Regime"] == "real_only")]["Size"]))
-    wins, diffs = 0, []
+    diffs = []
     for s in sizes:
         best = max(kin, key=lambda m: np.nan_to_num(_at(t, m, "real_only", s), nan=-1))
-        d = _at(t, best, "real_only", s) - _at(t, hog, "real_only", s)
-        wins += d > 0
-        diffs.append((s, best, d))
+        clear = _at(t, best, "real_only", s, "CI low") > _at(t, hog, "real_only", s, "CI high")
+        behind = _at(t, best, "real_only", s, "CI high") < _at(t, hog, "real_only", s, "CI low")
+        diffs.append((s, best, _at(t, best, "real_only", s) - _at(t, hog, "real_only", s), clear, behind))
     if diffs:
-        s, best, d = diffs[len(diffs) // 2]
-        out.append(f"**At equal data, real frames only:** the best kinematic model beats {hog} at {wins} of {len(sizes)} sizes "
-                   f"(at {s:,} frames, {best} by {d:+.3f} macro-F1; {', '.join(f'{x:,}: {y:+.3f}' for x, _, y in diffs)}).")
+        wins = sum(d > 0 for _, _, d, _, _ in diffs)
+        clear = [f"{s:,}" for s, _, _, c, _ in diffs if c]
+        behind = [f"{s:,}" for s, _, _, _, b in diffs if b]
+        out.append(f"**At equal data, real frames only:** the best kinematic model scores above {hog} at {wins} of "
+                   f"{len(sizes)} sizes ({'; '.join(f'{s:,}: {m} {d:+.3f}' for s, m, d, _, _ in diffs)}), with the 95% "
+                   f"intervals apart at {', '.join(clear) if clear else 'none'}" + (f" and {hog} ahead at {', '.join(behind)}" if behind else "")
+                   + ". Where they overlap, equal data leaves kinematics and appearance level.")
     lines = []
     for m in kin + [hog]:
         pairs = []
         for s in sorted(set(t[(t["Model"] == m) & (t["Regime"] == "mixed")]["Size"])):
-            base = int(round(s * (1 - sim_share)))
-            a, b = _at(t, m, "mixed", s), _at(t, m, "real_only", base)
+            a, b = _at(t, m, "mixed", s), _at(t, m, "real_only", int(round(s * (1 - sim_share))))
             if np.isfinite(a) and np.isfinite(b):
                 pairs.append(a - b)
         if pairs:
-            lines.append(f"{m} {np.mean(pairs):+.3f} (over {len(pairs)} sizes, range {min(pairs):+.3f} to {max(pairs):+.3f})")
+            lines.append(f"{m} {np.mean(pairs):+.3f} ({min(pairs):+.3f} to {max(pairs):+.3f} over {len(pairs)} sizes)")
     if lines:
         out.append("**Adding rendered sim frames** to the same real frames (mixed at n against real only at its real part) "
-                   "changes test macro-F1 by, on average: " + "; ".join(lines) + ".")
+                   "changes test macro-F1 by, on average: " + "; ".join(lines) + ". The networks train the paper's fixed "
+                   "epochs, so mixed at n also takes twice the optimiser steps of real only at its real part: their gain "
+                   "mixes sim data with longer training. The linear heads (the windowed LogReg, HOG) are fitted until their "
+                   "solver converges and have no such confound.")
+    big = max(sizes) if sizes else None
+    if big is not None:
+        sub = [f"{m} {_at(t, m, 'mixed', big) - _at(t, m, 'real_only', big):+.3f}" for m in kin + [hog]
+               if np.isfinite(_at(t, m, "mixed", big) - _at(t, m, "real_only", big))]
+        if sub:
+            out.append(f"**Replacing real frames by sim frames** at {big:,} (mixed against real only, the same size): "
+                       + "; ".join(sub) + ".")
     if gap is not None and len(gap):
         g = gap.iloc[0]
         out.append(f"**The appearance gap:** a domain classifier on HOG tells a rendered sim frame from a real one at ROC AUC "

@@ -14,8 +14,8 @@ How it is lit: as the surrogate clips are -- the headlight alone with the clips'
 (``rugbot.recordings.surrogate.scene.HEADLIGHT``), no light of the model's own, no shadow, no
 multisampling. So the two domains differ in what is in the picture (an SO-101 holding a hook
 against a hand holding an instrumented hook, their warps), not in how the renderer lights it.
-It also makes a frame about four times cheaper than the figures' lit, shadowed view (55 against
-220 ms at 640x480 on a 2-core EPYC). The clips' motion blur (``recordings.surrogate.blur_samples``)
+It also makes a frame about four times cheaper than the figures' lit, shadowed view (a one-off
+timing, no committed script: 55 against 220 ms at 640x480 on one core of a 2-core EPYC). The clips' motion blur (``recordings.surrogate.blur_samples``)
 is a property of their camera and is not reproduced: the sim frames are sharp.
 
 The cache: one sealed mp4 per episode under ``cache_dir("sim_frames")/<key>/``, the key covering
