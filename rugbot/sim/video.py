@@ -173,6 +173,7 @@ def videos(params: Params, progress: bool = True) -> pd.DataFrame:
             bar = tqdm(total=len(todo), desc="sim frames rendered", unit="ep", disable=not progress)
             pj = params.model_dump_json()
             if workers == 1:
+                global _CAM
                 _init(pj)
                 try:
                     for i in todo:
@@ -180,6 +181,7 @@ def videos(params: Params, progress: bool = True) -> pd.DataFrame:
                         bar.update()
                 finally:
                     _CAM.close()
+                    _CAM = None      # the renderer and its model are not kept in this process
             else:
                 with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=(pj, os.getpid())) as pool:
                     for _ in pool.imap_unordered(_render, todo, chunksize=1):
