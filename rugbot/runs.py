@@ -173,7 +173,7 @@ def make_spec(params: Params, frame_table: pd.DataFrame, model: str, regime: str
     """The spec of one run, reading from ``params`` only the values this model depends on."""
     seed = params.train.seeds[0] if seed is None else seed
     return RunSpec(
-        model=model, hyper=models.hyper_params(model, params), train=resolve(params.train, model),
+        model=model, hyper=models.hyper_params(model, params), train=resolve(params.train, model, models=params.models, width=params.windows.width),
         regime=regime, ablation=ablation, seed=int(seed),
         width=1 if model == "logreg_frame" else params.windows.width,   # per-frame LogReg reads the centre only
         max_train_windows=params.train.max_train_windows, subsample_seed=params.seed,

@@ -1,7 +1,9 @@
 """The engine's resolved configuration: :func:`resolve` is the one place where ``params.train``
 (pydantic, as the YAML says it) becomes what one neural run really does on this machine.
 
-Resolved means: ``device: auto`` is a device, ``precision: auto`` a precision, an option that needs
+Resolved means: ``device: auto`` is a device, ``precision: auto`` a precision, ``attention: auto``
+and ``lstm_kernel: auto`` the kernel this machine's calibration found faster (:mod:`rugbot.engine.calibration`,
+measured once per machine and cached; every candidate computes the same function), an option that needs
 the C kernels and cannot have them is its documented fallback (with one warning), on CUDA the
 CPU-only options are PyTorch's own, and an option a model does not use is ``None`` (so it neither
 splits the run store nor is read). The run spec stores the :class:`EngineConfig`; the model and
@@ -18,7 +20,7 @@ from dataclasses import dataclass, fields
 from functools import lru_cache
 
 from rugbot import native
-from rugbot.params import DEVICES, NEURAL_MODELS, WEIGHTS, TrainParams
+from rugbot.params import DEVICES, NEURAL_MODELS, WEIGHTS, ModelParams, TrainParams
 
 
 @dataclass(frozen=True)
@@ -34,13 +36,16 @@ class EngineConfig:
     swa_epochs: int
     ema_epochs: float
     dropout_masks: str | None = None  # Transformer only: torch | packed | fused
-    attention: str | None = None      # Transformer only: sdpa | matmul | fused
-    lstm_kernel: str | None = None    # LSTM only: torch | fused
+    attention: str | None = None      # Transformer only: sdpa | matmul | fused -- never auto
+    lstm_kernel: str | None = None    # LSTM only: torch | fused -- never auto
     eval_batch_size: int = TrainParams.model_fields["eval_batch_size"].default   # not in the key
 
     def __post_init__(self):
         if self.weights not in WEIGHTS:
             raise ValueError(f"train.weights: {self.weights!r} is not one of {', '.join(WEIGHTS)}")
+        unresolved = [f.name for f in fields(self) if getattr(self, f.name) == "auto"]
+        if unresolved:
+            raise ValueError(f"EngineConfig: {', '.join(unresolved)} is auto; rugbot.engine.config.resolve resolves it")
 
     def key(self) -> dict:
         """The values a run's result depends on (the run store hashes these): the options the model
@@ -55,9 +60,11 @@ class EngineConfig:
         return cls(**key, **extra)
 
 
-def resolve(train: TrainParams, model: str, cuda_available: bool | None = None) -> EngineConfig | None:
+def resolve(train: TrainParams, model: str, cuda_available: bool | None = None, models: ModelParams | None = None,
+            width: int | None = None) -> EngineConfig | None:
     """``params.train`` as the engine of ``model`` runs it here; None for a model without one
-    (logistic regression)."""
+    (logistic regression). ``models`` and ``width`` (``params.models``, ``params.windows.width``;
+    the defaults when None) are the shapes an ``auto`` kernel is calibrated at."""
     if model not in NEURAL_MODELS:
         return None
     device = resolve_device(train.device, cuda_available)
@@ -72,9 +79,11 @@ def resolve(train: TrainParams, model: str, cuda_available: bool | None = None) 
                        "slower than fp32")
         if model == "transformer":
             masks = _native_or(train.dropout_masks, "dropout_masks", "packed", "the same distribution, a different draw")
-            attention = _native_or(train.attention, "attention", "matmul", "the same function, a different dropout draw")
+            attention = (_calibrated("attention", train, precision, models, width, masks) if train.attention == "auto"
+                         else _native_or(train.attention, "attention", "matmul", "the same function, a different dropout draw"))
         if model == "lstm":
-            lstm_kernel = _native_or(train.lstm_kernel, "lstm_kernel", "torch", "the same function")
+            lstm_kernel = (_calibrated("lstm_kernel", train, precision, models, width) if train.lstm_kernel == "auto"
+                           else _native_or(train.lstm_kernel, "lstm_kernel", "torch", "the same function"))
     return EngineConfig(
         batch_size=train.batch_size, lr=train.lr, epochs=train.epochs, precision=precision, device=device,
         weights=train.weights, swa_epochs=train.swa_epochs, ema_epochs=train.ema_epochs,
@@ -82,6 +91,12 @@ def resolve(train: TrainParams, model: str, cuda_available: bool | None = None) 
         attention=attention if model == "transformer" else None,
         lstm_kernel=lstm_kernel if model == "lstm" else None,
         eval_batch_size=train.eval_batch_size)
+
+
+def _calibrated(option: str, train: TrainParams, precision: str, models, width, masks: str | None = None) -> str:
+    """The faster kernel for ``option`` here, from this machine's calibration (cached)."""
+    from rugbot.engine import calibration
+    return calibration.choose(option, precision, calibration.Shapes.of(train, models, width, masks))["chosen"]
 
 
 def _native_or(value: str, name: str, fallback: str, same: str) -> str:

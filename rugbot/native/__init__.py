@@ -87,6 +87,8 @@ def _compile_and_load() -> ctypes.CDLL:
     except (OSError, subprocess.SubprocessError) as e:
         raise NativeUnavailable(f"C compiler {cc}: {e}") from None
     key = hashlib.sha256(src + version.encode() + _cpu_flags().encode()).hexdigest()[:16]
+    global _BUILD_KEY
+    _BUILD_KEY = key
     out = cache_dir("native") / f"kernels-{key}.so"
     if not out.exists():
         fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".kernels-", suffix=".so")
@@ -125,6 +127,15 @@ def _compile_and_load() -> ctypes.CDLL:
     for name in ("rb_gather_blocks", "rb_scatter_blocks"):
         getattr(lib, name).argtypes, getattr(lib, name).restype = [P, P, P, P, I64], None
     return lib
+
+
+_BUILD_KEY: str | None = None
+
+
+def build_key() -> str | None:
+    """The loaded kernels' build key (a hash of the sources, the compiler's version and the CPU's
+    flags: the shared object's name), or None when they cannot be built here."""
+    return _BUILD_KEY if available() else None
 
 
 def why_unavailable() -> str | None:

@@ -24,11 +24,13 @@ class WindowParams(_Section):
 # The training engine's options: each list of names is read from its type, never typed again.
 Precision = Literal["fp32", "bf16", "bf16_master", "auto"]
 DropoutMasks = Literal["torch", "packed", "fused"]
-Attention = Literal["sdpa", "matmul", "fused"]
-LstmKernel = Literal["torch", "fused"]
+Attention = Literal["sdpa", "matmul", "fused", "auto"]
+LstmKernel = Literal["torch", "fused", "auto"]
 Device = Literal["auto", "cpu", "cuda"]
 Weights = Literal["last", "best_val", "swa", "ema"]
-ATTENTIONS, LSTM_KERNELS, DEVICES, WEIGHTS = (get_args(t) for t in (Attention, LstmKernel, Device, Weights))
+DEVICES, WEIGHTS = (get_args(t) for t in (Device, Weights))
+# the kernels themselves; auto picks one of them per machine (rugbot/engine/calibration.py)
+ATTENTIONS, LSTM_KERNELS = (tuple(a for a in get_args(t) if a != "auto") for t in (Attention, LstmKernel))
 
 
 class TrainParams(_Section):
@@ -63,11 +65,15 @@ class TrainParams(_Section):
                             "or fused: the whole core (scores, softmax, dropout, values) in one C pass a direction, "
                             "read from and written to the projections' layouts (the same function; its dropout draws "
                             "like dropout_masks: fused; needs a C compiler, windows of at most 64 frames, "
-                            "d_model / heads at most 128)")
+                            "d_model / heads at most 128); or auto: whichever of these is faster on this machine, "
+                            "timed once at the run's shapes and precision and cached (rugbot/engine/calibration.py; "
+                            "the run's key holds the one chosen)")
     lstm_kernel: LstmKernel = Field(
         "torch", description="LSTM: torch's nn.LSTM (oneDNN on the CPU), or fused: each layer's input and weight-"
                              "gradient products as one matmul over all frames and the cells in C (the same function; "
-                             "needs a C compiler)")
+                             "needs a C compiler); or auto: the faster of the two on this machine, timed once at the "
+                             "run's shapes and precision and cached (rugbot/engine/calibration.py; the run's key holds "
+                             "the one chosen)")
     device: Device = Field(
         "auto", description="auto = CUDA when torch sees a GPU, else the CPU; on CUDA the CPU-only options are left out")
     weights: Weights = Field(
