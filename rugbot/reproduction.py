@@ -105,10 +105,11 @@ def _training_line(params: Params) -> str:
         " -- a named stabilising option, not the paper's (the last epoch's); why, and every option's seed spread: "
         "notebook 07."))
     shown = _settings({k: v for k, (v, _) in opts.items()}, "train.")
-    if t.precision == "auto":            # say what it resolved to on the machine that ran it
-        from rugbot.engine.config import resolve
-        shown = shown.replace("`train.precision: auto`",
-                              f"`train.precision: auto` (here {resolve(t, 'transformer').precision})")
+    from rugbot.engine.config import resolve
+    for option, model in (("precision", "transformer"), ("attention", "transformer"), ("lstm_kernel", "lstm")):
+        if getattr(t, option) == "auto":   # say what it resolved to on the machine that ran it
+            here = getattr(resolve(t, model, models=params.models, width=params.windows.width), option)
+            shown = shown.replace(f"`train.{option}: auto`", f"`train.{option}: auto` (here {here})")
     if all(v == faithful for v, faithful in opts.values()):
         return f"Training: {shown} (the paper's fp32 path), device `{t.device}`." + kept
     return (f"Training: {shown}, device `{t.device}` -- measured speed options, not the paper's; their speed and F1 parity "

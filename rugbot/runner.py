@@ -181,6 +181,15 @@ def machine() -> dict:
     return info
 
 
+def calibration_record(params) -> dict | None:
+    """The ``calibration`` field of a run's manifest: for each engine option set to ``auto``
+    (``train.attention``, ``train.lstm_kernel``), the kernel this machine's calibration chose, the
+    median seconds per candidate and the cache key (:func:`rugbot.engine.calibration.manifest_record`,
+    measured here once per machine, then read by every section); None when no option is auto."""
+    from rugbot.engine.calibration import manifest_record
+    return manifest_record(params)
+
+
 def resolve_profile(profile: str | Path) -> str:
     """A profile name as it is; a path resolved once -- relative to the working directory if it exists
     there, else to the repository root -- and handed on relative to the repository when it lies inside it
@@ -290,6 +299,9 @@ def run_paper(profile: str = "quick", only=None, kernel: str = "python3", progre
         "only": only,
         "notebooks": {},
     }
+    calibrated = calibration_record(p)
+    if calibrated is not None:           # some engine option is auto: what this machine picked, and why
+        manifest["calibration"] = calibrated
     record = record_path(out, only)
     files = code_files()
     manifest["code_hash"], manifest["code_files"] = code_hash(files), files
