@@ -1,0 +1,159 @@
+"""``attention: auto`` and ``lstm_kernel: auto`` (rugbot.engine.calibration): resolved to a measured
+kernel, once per machine, cached and sealed; keyed, recorded in the manifest; an explicit value is
+never measured or overridden. Tiny shapes and two timed rounds keep each calibration well under a second."""
+import dataclasses
+import json
+
+import pytest
+import torch
+
+from rugbot import native, runner, runs, toy
+from rugbot.engine import calibration
+from rugbot.engine.config import EngineConfig, resolve
+from rugbot.params import ATTENTIONS, LSTM_KERNELS, load
+
+TINY = {"models.transformer.d_model": 16, "models.transformer.heads": 2, "models.lstm.hidden": 8,
+        "train.batch_size": 16, "train.device": "cpu"}
+
+
+@pytest.fixture
+def cal(tmp_out, monkeypatch):
+    """A fresh calibration cache with few rounds, and a count of the measurements made."""
+    monkeypatch.setattr(calibration, "REPS", {"attention": 2, "lstm_kernel": 2})
+    monkeypatch.setattr(calibration, "WARMUP", 1)
+    calibration.reset()
+    calls = []
+    real = calibration.measure
+
+    def counted(option, *a, **kw):
+        calls.append(option)
+        return real(option, *a, **kw)
+    monkeypatch.setattr(calibration, "measure", counted)
+    yield calls
+    calibration.reset()
+
+
+def tiny(**over):
+    return load("quick", overrides=TINY | {f"train.{k}": v for k, v in over.items()})
+
+
+def engine(p, model):
+    return resolve(p.train, model, models=p.models, width=p.windows.width)
+
+
+def test_auto_resolves_to_a_measured_kernel_and_never_stays_auto(cal):
+    p = tiny(attention="auto", lstm_kernel="auto")
+    t, lstm = engine(p, "transformer"), engine(p, "lstm")
+    assert t.attention in ATTENTIONS and lstm.lstm_kernel in LSTM_KERNELS
+    assert "auto" not in t.key().values() and "auto" not in lstm.key().values()
+    assert sorted(cal) == ["attention", "lstm_kernel"]
+    with pytest.raises(ValueError, match="attention is auto"):
+        dataclasses.replace(t, attention="auto")
+
+
+@pytest.mark.filterwarnings("ignore:train.precision=bf16_master on a CPU without")
+def test_the_choice_is_measured_once_then_read_from_the_cache(cal):
+    p = tiny(attention="auto")
+    first = engine(p, "transformer").attention
+    engine(p, "transformer")                       # this process: remembered
+    assert cal == ["attention"]
+    calibration.reset()                            # a new process: the sealed file
+    assert engine(p, "transformer").attention == first and cal == ["attention"]
+    rec = calibration.choose("attention", "fp32", calibration.Shapes.of(p.train, p.models, p.windows.width, "torch"))
+    assert rec["cached"] and rec["chosen"] == first and set(rec["seconds"]) == set(calibration.candidates(
+        "attention", calibration.Shapes.of(p.train, p.models)))
+    other = tiny(attention="auto", precision="bf16_master")   # another precision: its own entry, measured
+    engine(other, "transformer")
+    assert cal == ["attention", "attention"]
+
+
+@pytest.mark.parametrize("damage", ["cut", "altered", "resealed_nonsense"])
+def test_a_damaged_entry_is_moved_aside_and_measured_again(cal, damage):
+    from rugbot.cache import cache_dir, seal
+    p = tiny(lstm_kernel="auto")
+    engine(p, "lstm")
+    (path,) = cache_dir("calibration").glob("lstm_kernel-*.json")
+    text = path.read_text()
+    if damage == "cut":
+        path.write_text(text[: len(text) // 2])
+    elif damage == "altered":
+        rec = json.loads(text)
+        rec["chosen"] = next(c for c in rec["seconds"] if c != rec["chosen"]) if len(rec["seconds"]) > 1 else "x"
+        path.write_text(json.dumps(rec))
+    else:                                          # sealed, but not a record of this key
+        path.write_text(json.dumps({"chosen": "nonsense"}))
+        seal(path)
+    calibration.reset()
+    assert engine(p, "lstm").lstm_kernel in LSTM_KERNELS
+    assert cal == ["lstm_kernel", "lstm_kernel"]                        # measured again
+    assert len(list(path.parent.glob(path.name + ".bad-*"))) == 1        # the broken one kept aside
+    calibration.reset()
+    engine(p, "lstm")
+    assert cal == ["lstm_kernel", "lstm_kernel"]                        # and the new one is read
+
+
+def test_the_run_key_names_the_kernel_auto_chose(cal):
+    p = tiny(attention="auto", lstm_kernel="auto")
+    df = toy.frame_table(n_sim=2, n_real=(1, 1, 1), frames=60, noise=0.6, seed=1)
+    for model, option in (("transformer", "attention"), ("lstm", "lstm_kernel")):
+        chosen = getattr(engine(p, model), option)
+        spec = runs.make_spec(p, df, model)
+        assert spec.key == runs.make_spec(tiny(**{option: chosen}), df, model).key
+        others = [k for k in (ATTENTIONS if option == "attention" else LSTM_KERNELS) if k != chosen]
+        for k in others:
+            if k != "fused" or native.available():
+                assert spec.key != runs.make_spec(tiny(**{option: k}), df, model).key
+        t = engine(p, model)
+        assert runs.stable_hash(t.key()) != runs.stable_hash(dataclasses.replace(t, **{option: others[0]}).key())
+
+
+def test_an_explicit_kernel_is_never_measured_or_overridden(cal):
+    for a in ATTENTIONS:
+        assert engine(tiny(attention=a), "transformer").attention == (a if a != "fused" or native.available() else "matmul")
+    for k in LSTM_KERNELS:
+        assert engine(tiny(lstm_kernel=k), "lstm").lstm_kernel == (k if k != "fused" or native.available() else "torch")
+    assert cal == []
+    assert runner.calibration_record(tiny(attention="fused")) is None and cal == []
+
+
+def test_on_cuda_auto_is_pytorch_s_own_path_unmeasured(cal):
+    p = tiny(attention="auto", lstm_kernel="auto", device="auto")
+    assert resolve(p.train, "transformer", cuda_available=True, models=p.models).attention == "sdpa"
+    assert resolve(p.train, "lstm", cuda_available=True, models=p.models).lstm_kernel == "torch"
+    assert calibration.manifest_record(p, cuda_available=True)["attention"]["chosen"] == "sdpa"
+    assert cal == []
+
+
+def test_fused_is_a_candidate_only_where_it_can_run(monkeypatch):
+    s = calibration.Shapes()
+    assert calibration.candidates("attention", dataclasses.replace(s, width=65)) == ("sdpa", "matmul")
+    assert calibration.candidates("attention", dataclasses.replace(s, d_model=1032, heads=4)) == ("sdpa", "matmul")
+    monkeypatch.setattr(native, "available", lambda: False)
+    assert calibration.candidates("lstm_kernel", s) == ("torch",)
+    assert calibration.candidates("attention", s) == ("sdpa", "matmul")
+
+
+def test_measuring_leaves_the_generator_and_the_threads_as_they_were(cal):
+    threads = torch.get_num_threads()
+    torch.manual_seed(5)
+    want = torch.rand(3)
+    torch.manual_seed(5)
+    engine(tiny(attention="auto"), "transformer")
+    assert cal == ["attention"]
+    assert torch.equal(torch.rand(3), want) and torch.get_num_threads() == threads
+
+
+def test_the_manifest_records_the_choice_times_and_key(cal):
+    p = tiny(attention="auto", lstm_kernel="auto")
+    rec = runner.calibration_record(p)
+    assert set(rec) == {"attention", "lstm_kernel"}
+    for option, model in (("attention", "transformer"), ("lstm_kernel", "lstm")):
+        r = rec[option]
+        assert r["chosen"] == getattr(engine(p, model), option)
+        assert set(r["seconds"]) == set(r["key"]["candidates"]) and r["key"]["option"] == option
+        assert r["key"]["torch"] == torch.__version__ and r["key"]["precision"] == "fp32"
+        assert r["file"].startswith(option + "-")
+        json.dumps(r)                               # it goes into MANIFEST.json as it is
+    assert set(runner.calibration_record(tiny(lstm_kernel="auto"))) == {"lstm_kernel"}
+    assert runner.calibration_record(tiny()) is None
+    assert isinstance(EngineConfig.from_key(engine(p, "lstm").key()), EngineConfig)
