@@ -21,6 +21,7 @@ def cal(tmp_out, monkeypatch):
     """A fresh calibration cache with few rounds, and a count of the measurements made."""
     monkeypatch.setattr(calibration, "REPS", {"attention": 2, "lstm_kernel": 2})
     monkeypatch.setattr(calibration, "WARMUP", 1)
+    monkeypatch.setattr(calibration, "MIN_REPS", 2)
     calibration.reset()
     calls = []
     real = calibration.measure
@@ -157,3 +158,11 @@ def test_the_manifest_records_the_choice_times_and_key(cal):
     assert set(runner.calibration_record(tiny(lstm_kernel="auto"))) == {"lstm_kernel"}
     assert runner.calibration_record(tiny()) is None
     assert isinstance(EngineConfig.from_key(engine(p, "lstm").key()), EngineConfig)
+
+
+def test_the_report_says_what_auto_chose(cal):
+    from rugbot import reproduction
+    p = tiny(attention="auto", lstm_kernel="auto")
+    line = reproduction._training_line(p)
+    assert f"`train.attention: auto` (here {engine(p, 'transformer').attention})" in line
+    assert f"`train.lstm_kernel: auto` (here {engine(p, 'lstm').lstm_kernel})" in line

@@ -39,8 +39,9 @@ from rugbot.params import ATTENTIONS, FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM, LSTM
 VERSION = 1                                  # of the measurement; a new one measures again
 OPTIONS = {"attention": "transformer", "lstm_kernel": "lstm"}
 CANDIDATES = {"attention": ATTENTIONS, "lstm_kernel": LSTM_KERNELS}   # every kernel; candidates() keeps those valid here
-REPS = {"attention": 15, "lstm_kernel": 7}   # timed rounds per candidate, after WARMUP
-WARMUP = 2
+REPS = {"attention": 10, "lstm_kernel": 5}   # timed rounds per candidate, after WARMUP ...
+WARMUP = 1
+BUDGET_S, MIN_REPS = 4.0, 3                  # ... fewer (at least MIN_REPS) once the rounds take BUDGET_S
 _MEMO: dict[str, dict] = {}                  # this process's choices, by cache file name
 
 
@@ -177,7 +178,8 @@ def _one_thread():
 def measure(option: str, cands: tuple[str, ...], precision: str, shapes: Shapes, reps: int,
             warmup: int = WARMUP) -> dict[str, float | None]:
     """Median seconds of one training step's forward and backward through each candidate, rounds
-    interleaved (so a load that comes and goes falls on all); a candidate that raises is None."""
+    interleaved (so a load that comes and goes falls on all), ``reps`` rounds or fewer (at least
+    MIN_REPS) once they have taken BUDGET_S; a candidate that raises is None."""
     with _one_thread():
         steps = {}
         for c in cands:
@@ -188,7 +190,10 @@ def measure(option: str, cands: tuple[str, ...], precision: str, shapes: Shapes,
             except Exception:                 # e.g. oneDNN without a bf16 primitive: not a candidate here
                 steps.pop(c, None)
         times: dict[str, list[float]] = {c: [] for c in steps}
-        for _ in range(reps):
+        t_all = time.perf_counter()
+        for r in range(reps):
+            if r >= MIN_REPS and time.perf_counter() - t_all > BUDGET_S:   # a slow path (emulated bf16): enough
+                break
             for c, step in steps.items():
                 t0 = time.perf_counter()
                 step()
@@ -253,3 +258,24 @@ def manifest_record(params, cuda_available: bool | None = None) -> dict | None:
         rec = choose(option, resolve_precision(t.precision, device), shapes)
         out[option] = {k: rec[k] for k in ("chosen", "seconds", "cached", "file", "key", "measured")}
     return out
+
+
+def main(argv=None) -> None:
+    """``python -m rugbot.engine.calibration [profile]``: what ``auto`` picks here for both options at
+    the profile's shapes and precision (read from the cache, or measured now and cached)."""
+    import argparse
+
+    from rugbot import params as params_mod
+    ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
+    ap.add_argument("profile", nargs="?", default="paper")
+    args = ap.parse_args(argv)
+    p = params_mod.load(args.profile, overrides={"train.attention": "auto", "train.lstm_kernel": "auto"})
+    rec = manifest_record(p)
+    print(json.dumps(rec, indent=1))
+    print("RESULT calibration " + " ".join(
+        f"{o}={r['chosen']} ({', '.join(f'{c}={s * 1e3:.1f}ms' for c, s in (r.get('seconds') or {}).items() if s)})"
+        f"{' cached' if r.get('cached') else ''}" for o, r in rec.items()))
+
+
+if __name__ == "__main__":
+    main()
