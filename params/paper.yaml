@@ -90,8 +90,10 @@ train:                      # §2.4
   precision: auto           # bf16 compute from fp32 master weights where the CPU has native bf16 (avx512_bf16/AMX), else fp32 (bf16 is emulated there, half the speed)
   center_token_only: true   # last layer: the centre token only (the same function)
   dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)
-  attention: fused          # the attention core (scores, softmax, dropout, values) in one C pass a direction (same function; benchmarks/train_throughput.py)
-  lstm_kernel: fused        # the LSTM's input and weight-gradient products as one matmul over all frames, its cells in C (same function; benchmarks/lstm_throughput.py)
+  attention: auto           # the faster of sdpa / matmul / fused (one C pass a direction) on this machine, timed once at these shapes and cached
+                            # (rugbot/engine/calibration.py; the same function; fused on the AMD host without AMX, docs/performance.md)
+  lstm_kernel: fused        # the LSTM's input and weight-gradient products as one matmul over all frames, its cells in C (same function;
+                            # benchmarks/lstm_throughput.py). Not auto: the calibration picks torch on the AMD host now, which would re-key its stored runs
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from
   # the same training (notebook 07, figures/seeds_weights); validation picks ema at this scale. Set

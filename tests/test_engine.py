@@ -474,7 +474,9 @@ def test_auto_precision_is_bf16_only_where_the_machine_computes_it(monkeypatch):
 
 def test_the_report_says_what_auto_precision_was(monkeypatch):
     from rugbot import reproduction
-    p = load("paper", overrides={"train.device": "cpu"})
+    # attention fused: auto's calibration at the paper's shapes in emulated bf16 would take half a minute
+    # (the line for attention: auto is tested in tests/test_calibration.py)
+    p = load("paper", overrides={"train.device": "cpu", "train.attention": "fused"})
     assert p.train.precision == "auto"                   # the paper profile's choice
     for native_bf16, want in ((True, "bf16_master"), (False, "fp32")):
         monkeypatch.setattr(config, "cpu_has_bf16", lambda v=native_bf16: v)
@@ -617,7 +619,8 @@ def test_run_keys_are_pinned():
         "logreg_frame": "743d4b104fd832f3", "logreg_window": "dca44c775bbdec24", "lstm": "c5cfe547e1c6e35c",
         "conv1d": "b1eb371a1aa335f1", "transformer": "5a4c9a0fefc86986"}
     if native.available():              # the paper's speed options (without the C kernels they resolve otherwise)
-        p = load("paper", overrides={"train.device": "cpu", "train.precision": "fp32"})
+        # attention: auto is this machine's calibrated pick; the pinned key is fused's, which it picks on the AMD host
+        p = load("paper", overrides={"train.device": "cpu", "train.precision": "fp32", "train.attention": "fused"})
         assert runs.make_spec(p, df, "lstm").key == "c88c42b05a443aec"
         assert runs.make_spec(p, df, "transformer").key == "ba441262967664de"
 
