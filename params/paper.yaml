@@ -93,7 +93,8 @@ train:                      # §2.4
   attention: auto           # the faster of sdpa / matmul / fused (one C pass a direction) on this machine, timed once at these shapes and cached
                             # (rugbot/engine/calibration.py; the same function; fused on the AMD host without AMX, docs/performance.md)
   lstm_kernel: fused        # the LSTM's input and weight-gradient products as one matmul over all frames, its cells in C (same function;
-                            # benchmarks/lstm_throughput.py). Not auto: the calibration picks torch on the AMD host now, which would re-key its stored runs
+                            # benchmarks/lstm_throughput.py: 1.45x on the host without AMX). Not auto: on the AMD host the calibration
+                            # picks torch (docs/performance.md), which would re-key the stored LSTM runs
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from
   # the same training (notebook 07, figures/seeds_weights); validation picks ema at this scale. Set
