@@ -40,10 +40,11 @@ def faithful(p: params_mod.Params) -> params_mod.Params:
 
 def tag(q: params_mod.Params) -> str:
     t = q.train
-    prec = resolve(t, "transformer").precision     # what auto is on this machine
+    cfg = resolve(t, "transformer", models=q.models, width=q.windows.width)   # what auto is on this machine
+    prec, attention = cfg.precision, cfg.attention
     return "+".join([prec] + (["centre"] if t.center_token_only else [])
                     + ([t.dropout_masks] if t.dropout_masks != "torch" else [])
-                    + ([f"{t.attention}-attention" if t.attention == "fused" else t.attention] if t.attention != "sdpa" else []))
+                    + ([f"{attention}-attention" if attention == "fused" else attention] if attention != "sdpa" else []))
 
 
 def baseline(profile: str, p: params_mod.Params, name: str) -> params_mod.Params:
