@@ -92,9 +92,9 @@ train:                      # §2.4
   dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)
   attention: auto           # the faster of sdpa / matmul / fused (one C pass a direction) on this machine, timed once at these shapes and cached
                             # (rugbot/engine/calibration.py; the same function; fused on the AMD host without AMX, docs/performance.md)
-  lstm_kernel: fused        # the LSTM's input and weight-gradient products as one matmul over all frames, its cells in C (same function;
-                            # benchmarks/lstm_throughput.py: 1.45x on the host without AMX). Not auto: on the AMD host the calibration
-                            # picks torch (docs/performance.md), which would re-key the stored LSTM runs
+  lstm_kernel: auto         # the faster of torch's nn.LSTM and fused (the input and weight-gradient products as one matmul over all
+                            # frames, its cells in C; the same function) on this machine: fused was 1.45x on the host without AMX
+                            # (benchmarks/lstm_throughput.py), torch is faster on the AMD host (docs/performance.md)
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from
   # the same training (notebook 07, figures/seeds_weights); validation picks ema at this scale. Set

@@ -619,8 +619,9 @@ def test_run_keys_are_pinned():
         "logreg_frame": "743d4b104fd832f3", "logreg_window": "dca44c775bbdec24", "lstm": "c5cfe547e1c6e35c",
         "conv1d": "b1eb371a1aa335f1", "transformer": "5a4c9a0fefc86986"}
     if native.available():              # the paper's speed options (without the C kernels they resolve otherwise)
-        # attention: auto is this machine's calibrated pick; the pinned key is fused's, which it picks on the AMD host
-        p = load("paper", overrides={"train.device": "cpu", "train.precision": "fp32", "train.attention": "fused"})
+        # attention and lstm_kernel: auto are this machine's calibrated picks; the pinned keys are fused's
+        p = load("paper", overrides={"train.device": "cpu", "train.precision": "fp32", "train.attention": "fused",
+                                     "train.lstm_kernel": "fused"})
         assert runs.make_spec(p, df, "lstm").key == "c88c42b05a443aec"
         assert runs.make_spec(p, df, "transformer").key == "ba441262967664de"
 
