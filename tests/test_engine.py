@@ -600,11 +600,16 @@ def test_the_fused_lstm_evaluates_without_keeping_its_states_and_gives_the_same_
     assert kept == [True, True] + [False] * 8      # two layers: trained once, then evaluated four times
 
 
-def test_the_paper_profile_trains_its_lstm_with_the_fused_kernel_and_quick_with_torchs():
-    for profile, want in (("paper", "fused" if native.available() else "torch"), ("quick", "torch")):
-        p = load(profile, overrides={"train.device": "cpu"})
-        clf = models.build("lstm", models.hyper_params("lstm", p), resolve(p.train, "lstm"))
-        assert clf.build(13).kernel == want, profile
+def test_the_paper_profile_trains_its_lstm_with_this_machines_kernel_and_quick_with_torchs():
+    """paper: lstm_kernel: auto, the kernel the calibration picked here (fused only with the C kernels); quick: torch."""
+    from rugbot.engine import calibration
+    p = load("paper", overrides={"train.device": "cpu"})
+    cfg = resolve(p.train, "lstm", models=p.models, width=p.windows.width)
+    picked = calibration.manifest_record(p, cuda_available=False)["lstm_kernel"]["chosen"]
+    assert cfg.lstm_kernel == picked in (("torch", "fused") if native.available() else ("torch",))
+    assert models.build("lstm", models.hyper_params("lstm", p), cfg).build(13).kernel == picked
+    q = load("quick", overrides={"train.device": "cpu"})
+    assert models.build("lstm", models.hyper_params("lstm", q), resolve(q.train, "lstm")).build(13).kernel == "torch"
 
 
 # ------------------------------------------------------------------------------------------

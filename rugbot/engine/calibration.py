@@ -242,20 +242,19 @@ def manifest_record(params, cuda_available: bool | None = None) -> dict | None:
     """What ``MANIFEST.json`` records of the calibration: None when no option is ``auto``; else,
     per ``auto`` option, the chosen kernel, the median seconds per candidate, whether it was read
     from the cache, and the cache key and file (measured now if not cached)."""
-    from rugbot.engine.config import resolve_device, resolve_precision
+    from rugbot.engine.config import resolve   # the one resolution: device, precision and masks as the run has them
     t = params.train
     auto = [o for o in OPTIONS if getattr(t, o) == "auto"]
     if not auto:
         return None
-    device = resolve_device(t.device, cuda_available)
     out = {}
     for option in auto:
-        if device == "cuda":                 # PyTorch's own paths there (rugbot.engine.config.resolve)
-            out[option] = {"chosen": "sdpa" if option == "attention" else "torch", "why": "CUDA: PyTorch's own path"}
+        cfg = resolve(t, OPTIONS[option], cuda_available, params.models, params.windows.width)
+        if cfg.device == "cuda":             # PyTorch's own paths there
+            out[option] = {"chosen": getattr(cfg, option), "why": "CUDA: PyTorch's own path"}
             continue
-        masks = t.dropout_masks if t.dropout_masks != "fused" or native.available() else "packed"
-        shapes = Shapes.of(t, params.models, params.windows.width, masks)
-        rec = choose(option, resolve_precision(t.precision, device), shapes)
+        shapes = Shapes.of(t, params.models, params.windows.width, cfg.dropout_masks)
+        rec = choose(option, cfg.precision, shapes)   # the same cached choice resolve() read
         out[option] = {k: rec[k] for k in ("chosen", "seconds", "cached", "file", "key", "measured")}
     return out
 
