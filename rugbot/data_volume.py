@@ -97,13 +97,12 @@ def plan(params: Params, frame_table: pd.DataFrame) -> pd.DataFrame:
     from rugbot.runs import regime_rows
 
     dv = params.data_volume
+    real, sim = pools(frame_table, regime_rows(frame_table, "mixed")["train"], _subset(params, 0, 0))   # the same for every point
     rows = []
     for regime in REGIMES:
-        train = regime_rows(frame_table, "mixed")["train"]
         for size in dv.sizes:
             n_real, n_sim = composition(size, regime, dv.sim_share)
             sub = _subset(params, n_real, n_sim)
-            real, sim = pools(frame_table, train, sub)
             status = ""
             if n_real > len(real):
                 status = f"not run (only {len(real):,} real training frames)"
@@ -151,13 +150,10 @@ def frames(params: Params, frame_table: pd.DataFrame, clips, sim_videos: pd.Data
         parts.append(t)
     videos = real_pool(frame_table, clips)[["episode", "frame", "video"]]
     real_rows = parts[0].merge(videos, on=["episode", "frame"], how="inner")
-    sim_rows = frame_rows(parts[1], sim_videos) if n_sim else parts[1].iloc[:0].assign(video=[], video_frame=[])
     test = frame_table[(frame_table["domain"] == "real") & (frame_table["split"] == "test")].merge(videos, on=["episode", "frame"], how="inner")
-    test["order"] = -1
-    out = pd.concat([real_rows.assign(use="train"), sim_rows.assign(use="train"), test.assign(use="test")], ignore_index=True)
-    if "video_frame" in out.columns:
-        out["video_frame"] = out["video_frame"].fillna(out["frame"]).astype(int)
-    return out
+    return pd.concat([real_rows.assign(use="train", video_frame=real_rows["frame"]),
+                      frame_rows(parts[1], sim_videos).assign(use="train"),
+                      test.assign(use="test", order=-1, video_frame=test["frame"])], ignore_index=True)
 
 
 def _fit_predict(X, train: np.ndarray, y: np.ndarray, test: np.ndarray, vp, seed: int) -> tuple[np.ndarray, bool]:
@@ -229,7 +225,7 @@ def _not_run_rows(params: Params, model: str, status: str) -> list[dict]:
 # ---------------------------------------------------------------------------------- the table
 def kinematic_rows(params: Params, frame_table: pd.DataFrame, results: dict) -> list[dict]:
     """One row per point of the curves for each kinematic model (its stored run, or why it did not run)."""
-    from rugbot.models import NEURAL, label as model_label
+    from rugbot.models import label as model_label
 
     rows = []
     for _, pt in plan(params, frame_table).iterrows():
@@ -241,9 +237,9 @@ def kinematic_rows(params: Params, frame_table: pd.DataFrame, results: dict) -> 
                 rows.append({**row, "Status": pt["Status"] or "not run"})
                 continue
             lo, hi = r.ci(params.data_volume.bootstrap, params.seed)
-            steps = None
-            if m in NEURAL:   # the paper's epochs at every size: a small set is also few optimiser steps
-                steps = params.train.epochs * -(-r.train_windows // params.train.batch_size)
+            eng = r.spec["train"]   # the engine the run trained with ({} for logistic regression)
+            # the paper's epochs at every size: a small set is also few optimiser steps
+            steps = eng["epochs"] * -(-r.train_windows // eng["batch_size"]) if eng else None
             rows.append({**row, "Steps": steps, "Test macro-F1": r.macro_f1, "CI low": lo, "CI high": hi, "Status": "run"})
     return rows
 
@@ -338,12 +334,11 @@ def side_by_side(params: Params, fr: pd.DataFrame, label: int = 1):
     import matplotlib.pyplot as plt
 
     from rugbot.sim.episode import Context
+    from rugbot.sim.video import box_px
     from rugbot.taxonomy import NAMES
     from rugbot.vision.frames import iter_frames
 
-    sc = Context(params).scene
-    sx, sy = params.recordings.width / sc.camera.width, params.recordings.height / sc.camera.height
-    u0, v0, u1, v1 = np.array(sc.box_px) * [sx, sy, sx, sy]
+    u0, v0, u1, v1 = box_px(Context(params).scene, params.recordings.width, params.recordings.height)
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.3))
     for ax, dom in zip(axes, ("sim", "real")):

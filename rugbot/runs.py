@@ -19,7 +19,6 @@ cores when ``workers`` is 1.
 """
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
@@ -42,7 +41,7 @@ from rugbot.cache import atomic_path, cache_dir, quarantine
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
 from rugbot.params import MODELS, REGIMES, Params, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
-from rugbot.train import set_threads
+from rugbot.train import torch_threads
 from rugbot.windows import from_frame_table
 
 STORE_VERSION = 3   # bump when the meaning of a stored result changes (2: checked .npz, no pickle;
@@ -141,7 +140,6 @@ class RunSpec:
     data_hash: str
     version: int = STORE_VERSION
     train_subset: dict | None = None   # notebook 12's training frames (rugbot.data_volume.training_rows); None: every train window
-
 
     def __post_init__(self):
         if self.model not in MODELS:
@@ -337,7 +335,7 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
         return cached
     (xtr, ytr, _), (xva, yva, _), (xte, yte, cte) = datasets(spec, frame_table, name)
     t0 = time.perf_counter()
-    with _torch_threads(threads if spec.model in models.NEURAL else 0):
+    with torch_threads(threads if spec.model in models.NEURAL else 0):
         m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress)
         if hasattr(m, "desc"):
             m.desc = spec.label()
@@ -354,22 +352,6 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
                        history=hist, wall_s=wall, versions=_versions())
     save(result)
     return result
-
-
-@contextlib.contextmanager
-def _torch_threads(threads: int | None):
-    """Train with ``threads`` torch threads (None: all cores; 0: leave them as they are), and give
-    the process its own count back after: a run trained in a notebook's kernel leaves the cells
-    after it the threads they had."""
-    import torch
-    before = torch.get_num_threads()
-    if threads != 0:
-        set_threads(threads)
-    try:
-        yield
-    finally:
-        if torch.get_num_threads() != before:
-            torch.set_num_threads(before)
 
 
 _WORKER_TABLE: pd.DataFrame | None = None

@@ -18,6 +18,7 @@ does and what it measured.
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import time
@@ -74,6 +75,21 @@ def set_threads(threads: int | None) -> int:
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
     return n
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int | None):
+    """Train with ``threads`` torch threads (None: all cores; 0: leave them as they are), and give
+    the process its own count back after: a run trained in a notebook's kernel leaves the cells
+    after it the threads they had."""
+    before = torch.get_num_threads()
+    if threads != 0:
+        set_threads(threads)
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
 
 
 @torch.inference_mode()

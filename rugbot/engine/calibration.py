@@ -27,6 +27,7 @@ measured or overridden. :func:`manifest_record` is what ``MANIFEST.json`` record
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import platform
 import statistics
@@ -94,8 +95,10 @@ def candidates(option: str, shapes: Shapes) -> tuple[str, ...]:
     return tuple(out)
 
 
+@functools.lru_cache(maxsize=1)
 def _cpu() -> tuple[str, str]:
-    """(CPU model name, a hash of its flags): from /proc/cpuinfo, else platform."""
+    """(CPU model name, a hash of its flags): from /proc/cpuinfo, else platform (read once: every
+    ``auto`` run spec's resolution names its cache entry with it)."""
     from rugbot.params.base import stable_hash
     model = flags = None
     try:

@@ -14,8 +14,8 @@ How it is lit: as the surrogate clips are -- the headlight alone with the clips'
 (``rugbot.recordings.surrogate.scene.HEADLIGHT``), no light of the model's own, no shadow, no
 multisampling. So the two domains differ in what is in the picture (an SO-101 holding a hook
 against a hand holding an instrumented hook, their warps), not in how the renderer lights it.
-It also makes a frame about four times cheaper than the figures' lit, shadowed view (a one-off
-timing, no committed script: 55 against 220 ms at 640x480 on one core of a 2-core EPYC). The clips' motion blur (``recordings.surrogate.blur_samples``)
+It is also much cheaper than the figures' lit, shadowed view (the shadow pass draws the SO-101's
+meshes a second time). The clips' motion blur (``recordings.surrogate.blur_samples``)
 is a property of their camera and is not reproduced: the sim frames are sharp.
 
 The cache: one sealed mp4 per episode under ``cache_dir("sim_frames")/<key>/``, the key covering
@@ -67,6 +67,14 @@ def video_path(params: Params, index: int) -> Path:
 
 
 # --------------------------------------------------------------------------------- the camera
+def box_px(scene, width: int, height: int) -> tuple[float, float, float, float]:
+    """The sim scene's warp-frame box (``scene.box_px``, at the sim camera's resolution) in a
+    ``width`` x ``height`` image of the same camera."""
+    sx, sy = width / scene.camera.width, height / scene.camera.height
+    u0, v0, u1, v1 = scene.box_px
+    return u0 * sx, v0 * sy, u1 * sx, v1 * sy
+
+
 class OverheadCamera:
     """The sim's overhead camera at the clips' resolution, lit as the clips are (see the module docstring)."""
 
@@ -98,10 +106,7 @@ class OverheadCamera:
 
     def box_px(self) -> tuple[float, float, float, float]:
         """The warp-frame box in this camera's image (the features' normalisation)."""
-        c = self.ctx.scene.camera
-        sx, sy = self.width / c.width, self.height / c.height
-        u0, v0, u1, v1 = self.ctx.scene.box_px
-        return u0 * sx, v0 * sy, u1 * sx, v1 * sy
+        return box_px(self.ctx.scene, self.width, self.height)
 
     def frame(self, ep, frame: int) -> np.ndarray:
         """RGB uint8 (H, W, 3) of one recorded frame of ``ep``, with its yarn."""
