@@ -49,10 +49,11 @@ quick: setup
 	$(PAPERMILL) notebooks/00_paper.ipynb out/quick/executed/00_paper.ipynb -p profile quick
 
 # Two processes (pytest-xdist): the tests of the session's quick paper run in one, the rest in the other.
+# --durations=25 prints the slowest tests, so every run (CI's too) shows where the suite's time goes.
 TEST_WORKERS ?= 2
 
 test: setup
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=25 tests
 
 # Regenerate environment.lock from the ranges in pyproject.toml (CPython 3.11, Linux x86-64).
 lock:
