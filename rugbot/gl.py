@@ -1,11 +1,10 @@
 """The one place that picks MuJoCo's OpenGL backend: headless OSMesa unless the environment names another.
 
 MuJoCo reads ``MUJOCO_GL`` (and PyOpenGL ``PYOPENGL_PLATFORM``) once, when ``mujoco`` is first
-imported, so :func:`headless` must run before that. The two packages that import mujoco call it
-first thing (:mod:`rugbot.sim`, :mod:`rugbot.recordings.surrogate`), as do the test session
-(``tests/conftest.py``) and the scripts that import mujoco themselves (``benchmarks/``). A value
-already set (``MUJOCO_GL=egl``) wins. The Makefile exports the same defaults for processes that
-are not Python.
+imported, so :func:`headless` must run before that. ``import rugbot`` runs it (``rugbot/__init__.py``),
+so it precedes every module of the package that imports mujoco, whichever a process imports first;
+the scripts that import mujoco before rugbot (``benchmarks/``) call it themselves. A value already
+set (``MUJOCO_GL=egl``) wins. The Makefile exports the same defaults for processes that are not Python.
 """
 import os
 

@@ -12,11 +12,7 @@ Modules: :mod:`.scene` (MjSpec composition, overhead camera), :mod:`.ik`, :mod:`
 :mod:`.episode` (plan, simulate, record, validate), :mod:`.table` (the dataset), :mod:`.yarn` and
 :mod:`.render` (Figure 5 and the feature trace; rendering is never needed for the features).
 """
-from rugbot.gl import headless
-
-headless()   # before any module of this package imports mujoco
-
-from rugbot.sim.table import (CODE_VERSION, SimDatasetError, class_counts, dataset, replay,  # noqa: E402
-                                validation_counts, validation_report)
+from rugbot.sim.table import (CODE_VERSION, SimDatasetError, class_counts, dataset, replay, validation_counts,
+                              validation_report)
 
 __all__ = ["CODE_VERSION", "SimDatasetError", "class_counts", "dataset", "replay", "validation_counts", "validation_report"]

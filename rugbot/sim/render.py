@@ -7,7 +7,7 @@ render at a few frames per second, so Figure 5 renders just five images.
 from __future__ import annotations
 
 import matplotlib.pyplot as plt
-import mujoco  # the backend is chosen by rugbot.gl.headless(), which rugbot.sim calls first
+import mujoco  # the backend is chosen by rugbot.gl.headless(), which importing rugbot runs
 import numpy as np
 from matplotlib.patches import Patch, Rectangle
 

@@ -146,8 +146,6 @@ def _init(params_json: str, parent_pid: int | None = None):
     if parent_pid is not None:
         from rugbot.workers import die_with_parent
         die_with_parent(parent_pid)
-    from rugbot.gl import headless
-    headless()
     _CAM = OverheadCamera(Params.model_validate_json(params_json))
 
 

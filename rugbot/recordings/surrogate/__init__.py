@@ -21,17 +21,13 @@ Every physical number carries the reason it has that value. None was tuned to mo
 paper's result numbers; tracking coverage *emerges* from fin foreshortening, finger occlusion
 and the left hand passing over the tape.
 """
-from rugbot.gl import headless
-
-headless()   # before any module of this package imports mujoco
-
-from rugbot.recordings.surrogate.annotator import annotate  # noqa: E402
-from rugbot.recordings.surrogate.clip import (SURROGATE_VERSION, calibration, render_clip, render_still,  # noqa: E402
+from rugbot.recordings.surrogate.annotator import annotate
+from rugbot.recordings.surrogate.clip import (SURROGATE_VERSION, calibration, render_clip, render_still,
                                               surrogate_key)
-from rugbot.recordings.surrogate.motion import Demonstrator, Human, Move, Segment, min_jerk  # noqa: E402
-from rugbot.recordings.surrogate.rig import Rig, marker_image, tip_in_marker  # noqa: E402
-from rugbot.recordings.surrogate.scene import Scene, build_model  # noqa: E402
-from rugbot.recordings.surrogate.stage import Stage  # noqa: E402
+from rugbot.recordings.surrogate.motion import Demonstrator, Human, Move, Segment, min_jerk
+from rugbot.recordings.surrogate.rig import Rig, marker_image, tip_in_marker
+from rugbot.recordings.surrogate.scene import Scene, build_model
+from rugbot.recordings.surrogate.stage import Stage
 
 __all__ = ["SURROGATE_VERSION", "Demonstrator", "Human", "Move", "Rig", "Scene", "Segment", "Stage", "annotate",
            "build_model", "calibration", "marker_image", "min_jerk", "render_clip", "render_still",
