@@ -16,7 +16,7 @@ recordings:                 # §3.2
   frames_per_clip: 240      # surrogate: whole knots that fit; 240 gives two, so real clips hold ADVANCE too
 
 train:                      # §2.4
-  batch_size: 128           # smaller than the paper's 512 so a few thousand windows still give ~100 steps
+  batch_size: 128           # smaller than the paper's 512 so a couple of thousand windows still give ~30 steps
   epochs: 2
   seeds: [0, 1]
   precision: fp32           # the paper's path, so the quick runs (and CI) exercise it
@@ -24,7 +24,7 @@ train:                      # §2.4
   dropout_masks: torch
   attention: sdpa
   lstm_kernel: torch
-  max_train_windows: 4000
+  max_train_windows: 2000   # quick: 16 steps an epoch at batch 128; bounds the suite's time
   bootstrap: 100
 
 vision:                     # §2.5
@@ -38,15 +38,15 @@ beyond:
 
 sensitivity:
   folds: 3
-  max_iter: 50
+  max_iter: 25
   bootstrap: 50
-  pair_frames_per_class: 300
-  channel_frames: 2000
-  lstm_train_windows: 2000
+  pair_frames_per_class: 150
+  channel_frames: 1000
+  lstm_train_windows: 1000
   clips: 3                  # quick: one clip a split (each variant renders its own three)
   split: {train: 1, val: 1, test: 1}
   sim_episodes: 2
-  train_windows: 2000
+  train_windows: 1000
   models: [logreg_frame, transformer]
   ablation_regimes: []
 
@@ -54,7 +54,7 @@ closed_loop:
   val_episodes: 2
   test_episodes: 3
   bootstrap: 50
-  video_frames: 40
+  video_frames: 20
   video_width: 160
 
 data_volume:

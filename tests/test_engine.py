@@ -278,7 +278,7 @@ def test_centre_query_bmm_has_autograd_s_gradients_bitwise(dtype):
 
 
 def test_split_heads_is_the_permuted_copy_and_has_its_gradient():
-    B, T, h, dh = 5, 11, 4, 8
+    B, T, h, dh = 2, 5, 4, 8                      # gradcheck perturbs each input: keep them few
     for n in (2, 3):
         x = torch.randn(B, T, n * h * dh, dtype=torch.float64, requires_grad=True)
         ref = x.view(B, T, n, h, dh).permute(2, 0, 3, 1, 4).reshape(n, B * h, T, dh).unbind(0)
@@ -417,7 +417,9 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
                                              pytest.param("fused", "fused", marks=needs_cc)])
 def test_the_fast_path_learns_and_is_deterministic(problem, masks, attention):
     xtr, ytr, xte, yte = problem
-    cfg = engine(batch_size=128, lr=3e-3, epochs=3, precision="bf16_master", dropout_masks=masks, attention=attention)
+    # two epochs, so the repeat crosses an epoch boundary (the reshuffle); each costs ~7 s where bf16 is
+    # emulated (no avx512_bf16), and one already scores 0.77-0.85 here
+    cfg = engine(batch_size=128, lr=3e-3, epochs=2, precision="bf16_master", dropout_masks=masks, attention=attention)
 
     def train(seed):
         torch.manual_seed(seed)
