@@ -1,5 +1,10 @@
 """Closed loop in simulation (issue 32): the robot executed one instance at a time, faults and their
 ground truth, the supervisors, and the refusals."""
+import json
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -176,22 +181,18 @@ def test_at_the_training_datas_joint_noise_the_knot_is_never_done_right():
     assert done[large][0] < done[large][1] / 2 and t.loc[large, "knots tied"] == "0/2"
 
 
-def test_notebook_11s_imports_render_headless_without_the_makefiles_environment(tmp_path):
+def test_notebook_11s_imports_render_headless_without_the_makefiles_environment():
     """Notebook 11 imports rugbot.closed_loop first, whose robot imports mujoco: a person who runs it
     outside make (no MUJOCO_GL in the environment) still gets its episode video rendered headless."""
-    import os
-    import subprocess
-    import sys
-    code = ("from rugbot import closed_loop as C, params\n"          # notebook 11's first import
-            "import mujoco\n"
+    code = ("import json\n"
+            "from rugbot import closed_loop as C, params\n"                # notebook 11's first import
+            "from rugbot.sim import episode as E\n"
+            "from rugbot.sim.render import Renderer\n"                      # the video's renderer (closed_loop.show)
             "ctx = C.context(params.load('quick'))\n"
-            "r = mujoco.Renderer(ctx.scene.model, height=48, width=64)\n"   # the video's renderer
-            "d = mujoco.MjData(ctx.scene.model)\n"
-            "mujoco.mj_forward(ctx.scene.model, d)\n"
-            "r.update_scene(d, camera='wide')\n"
-            "img = r.render()\n"
-            "print(img.shape, int(img.std() > 1))\n")
+            "img = Renderer(ctx, 64, 48).frame(E.simulate(ctx, 0), 0, 'wide', yarn_on=False)\n"
+            "print(json.dumps([list(img.shape), float(img.std())]))\n")
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.split()[-4:] == ["(48,", "64,", "3)", "1"]
+    shape, sd = json.loads(out.stdout.splitlines()[-1])
+    assert shape == [48, 64, 3] and sd > 1                              # a picture, not a blank frame

@@ -417,8 +417,8 @@ def test_bf16_master_computes_the_fp32_function_within_bf16_precision(net):
                                              pytest.param("fused", "fused", marks=needs_cc)])
 def test_the_fast_path_learns_and_is_deterministic(problem, masks, attention):
     xtr, ytr, xte, yte = problem
-    # two epochs, so the repeat crosses an epoch boundary (the reshuffle); each costs ~7 s where bf16 is
-    # emulated (no avx512_bf16), and one already scores 0.77-0.85 here
+    # two epochs, so the repeat crosses an epoch boundary (the reshuffle); where bf16 is emulated (no
+    # avx512_bf16) an epoch costs several times fp32's, and one epoch already clears the bar
     cfg = engine(batch_size=128, lr=3e-3, epochs=2, precision="bf16_master", dropout_masks=masks, attention=attention)
 
     def train(seed):

@@ -127,6 +127,6 @@ def test_bf16_option_trains_too(problem):
     p = load("quick")
     m = models.build("transformer", models.hyper_params("transformer", p) | {"center_token_only": True},
                      engine("transformer", **(FAST | {"precision": "bf16", "epochs": 1})), seed=0, progress=False)
-    # one epoch: bf16 is emulated where the CPU lacks avx512_bf16 (~8 s an epoch here), and one scores ~0.89
+    # one epoch: bf16 is emulated where the CPU lacks avx512_bf16 (slow), and one epoch clears the bar
     m.fit(xtr, ytr)
     assert metrics.macro_f1(yte, m.predict(xte)) > 0.6
