@@ -1,4 +1,7 @@
 import os
+import shutil
+import tempfile
+from collections import defaultdict
 
 import pytest
 import torch
@@ -10,6 +13,57 @@ torch.set_num_threads(1)
 from rugbot.gl import headless
 
 headless()   # the whole session, papermill kernels included, renders headless
+
+# The cache of the person running the suite (RUGBOT_CACHE, else <repo>/.cache) is theirs: no test
+# reads or writes it. It holds their run store and data, and their kernel calibrations, which
+# `make paper` trusts -- a calibration the suite measured beside its other worker would be skewed.
+SESSION_CACHE_ENV = "RUGBOT_TEST_SESSION_CACHE"   # the session's own cache
+USERS_CACHE_ENV = "RUGBOT_TEST_USERS_CACHE"       # RUGBOT_CACHE as pytest found it ("" when unset)
+
+
+def pytest_configure(config):
+    """One cache for the whole session instead of the user's: the process that starts pytest makes
+    it, and pytest-xdist's workers inherit it (they are started after this hook), so each kernel's
+    calibration and the C kernels' build happen once a session, not once a worker. A test that
+    needs a private cache still sets its own (``tmp_out``)."""
+    if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get(SESSION_CACHE_ENV):
+        return                                            # an xdist worker: the controller made it
+    d = tempfile.mkdtemp(prefix="rugbot-test-cache-")
+    config._rugbot_session_cache = d
+    os.environ[USERS_CACHE_ENV] = os.environ.get("RUGBOT_CACHE", "")
+    os.environ[SESSION_CACHE_ENV] = os.environ["RUGBOT_CACHE"] = d
+
+
+def pytest_unconfigure(config):
+    d = getattr(config, "_rugbot_session_cache", None)
+    if d:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+# Each worker's test seconds (setup + call + teardown), reported at the end of an xdist run: what
+# the suite waits for is its busiest worker, which --durations alone does not show.
+_WORKER_TIME = defaultdict(lambda: [0.0, set(), set()])
+
+
+def pytest_runtest_logreport(report):
+    worker = getattr(report, "worker_id", None)          # set on the reports a worker sends the controller
+    if worker is None:
+        return
+    t = _WORKER_TIME[worker]
+    t[0] += report.duration
+    t[1].add(report.nodeid)
+    group = dict(report.user_properties).get("xdist_group")     # pytest_collection_modifyitems puts it there
+    if group:
+        t[2].add(group)
+
+
+def pytest_terminal_summary(terminalreporter):
+    if not _WORKER_TIME:
+        return
+    terminalreporter.write_sep("=", "test seconds by worker (setup + call + teardown)")
+    for worker, (secs, ids, groups) in sorted(_WORKER_TIME.items()):
+        held = f", holding group {', '.join(sorted(groups))}" if groups else ""
+        terminalreporter.write_line(f"{worker}: {secs:.1f} s in {len(ids)} tests{held}")
 
 
 @pytest.fixture
@@ -65,3 +119,4 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if {"quick_paper", "quick_cache"} & set(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.xdist_group("quick"))
+            item.user_properties.append(("xdist_group", "quick"))    # the report names it (the summary above)

@@ -3,6 +3,8 @@ kernel, once per machine, cached and sealed; keyed, recorded in the manifest; an
 never measured or overridden. Tiny shapes and two timed rounds keep each calibration well under a second."""
 import dataclasses
 import json
+import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -10,7 +12,7 @@ import torch
 from rugbot import native, runner, runs, toy
 from rugbot.engine import calibration
 from rugbot.engine.config import EngineConfig, resolve
-from rugbot.params import ATTENTIONS, LSTM_KERNELS, load
+from rugbot.params import ATTENTIONS, LSTM_KERNELS, REPO_ROOT, load
 
 TINY = {"models.transformer.d_model": 16, "models.transformer.heads": 2, "models.lstm.hidden": 8,
         "train.batch_size": 16, "train.device": "cpu"}
@@ -40,6 +42,29 @@ def tiny(**over):
 
 def engine(p, model):
     return resolve(p.train, model, models=p.models, width=p.windows.width)
+
+
+def test_the_suite_calibrates_in_a_cache_of_its_own_never_the_users(monkeypatch):
+    """A test that resolves ``auto`` without a private cache (no ``tmp_out``) measures into the
+    session's cache (tests/conftest.py), not the one of the person running the suite -- RUGBOT_CACHE,
+    else <repo>/.cache -- whose calibrations their ``make paper`` would then read."""
+    from rugbot.cache import cache_dir
+    monkeypatch.setattr(calibration, "REPS", {"attention": 2, "lstm_kernel": 2})
+    monkeypatch.setattr(calibration, "WARMUP", 1)
+    monkeypatch.setattr(calibration, "MIN_REPS", 2)
+    calibration.reset()
+    try:
+        p = tiny(attention="auto", lstm_kernel="auto", batch_size=8)   # shapes no other test measures
+        rec = calibration.manifest_record(p, cuda_available=False)
+    finally:
+        calibration.reset()
+    assert os.environ.get("RUGBOT_TEST_SESSION_CACHE"), "the session has no cache of its own (tests/conftest.py)"
+    session = Path(os.environ["RUGBOT_TEST_SESSION_CACHE"]).resolve()
+    users = Path(os.environ.get("RUGBOT_TEST_USERS_CACHE") or REPO_ROOT / ".cache").resolve()
+    assert cache_dir().resolve() == session != users and not session.is_relative_to(users)
+    for option in ("attention", "lstm_kernel"):
+        assert (session / "calibration" / rec[option]["file"]).is_file()
+        assert not (users / "calibration" / rec[option]["file"]).exists()
 
 
 def test_auto_resolves_to_a_measured_kernel_and_never_stays_auto(cal):

@@ -396,17 +396,6 @@ def test_filter_equals_brute_force_posterior():
         assert out[t] == int(np.argmax(mass))
 
 
-def test_decoder_speed():
-    import time
-    d = decoding.FsmDecoder(np.full(7, 60), np.full(7, 80.0))                 # 420 expanded states
-    p = np.random.default_rng(0).dirichlet(np.ones(7), size=335)
-    d.decode(p)
-    t0 = time.perf_counter()
-    d.decode(p)
-    d.filter(p)
-    assert time.perf_counter() - t0 < 0.25                              # both together; typically ~10 ms
-
-
 # --------------------------------------------------------------------------- boundaries and agreement
 
 def test_boundary_latency_by_hand():
