@@ -476,9 +476,9 @@ def test_auto_precision_is_bf16_only_where_the_machine_computes_it(monkeypatch):
 
 def test_the_report_says_what_auto_precision_was(monkeypatch):
     from rugbot import reproduction
-    # attention fused: auto's calibration at the paper's shapes in emulated bf16 would take half a minute
-    # (the line for attention: auto is tested in tests/test_calibration.py)
-    p = load("paper", overrides={"train.device": "cpu", "train.attention": "fused"})
+    # attention and lstm_kernel fused: auto's calibrations at the paper's shapes in emulated bf16 would
+    # take half a minute (the lines for both autos are tested in tests/test_calibration.py)
+    p = load("paper", overrides={"train.device": "cpu", "train.attention": "fused", "train.lstm_kernel": "fused"})
     assert p.train.precision == "auto"                   # the paper profile's choice
     for native_bf16, want in ((True, "bf16_master"), (False, "fp32")):
         monkeypatch.setattr(config, "cpu_has_bf16", lambda v=native_bf16: v)
