@@ -5,9 +5,9 @@
 The decoder as notebook 09 and the closed loop use it, at the size of a long paper-scale clip:
 seven classes of ``--min-dur`` chained sub-states each (420 expanded states by default), over
 ``--frames`` frames of random class posteriors. It times ``decode`` (offline Viterbi) and
-``filter`` (the causal forward filter), the best of ``--repeat`` calls each, against the simple
-reference: the same Viterbi over the dense (S, S) log-transition matrix, built from the decoder's
-own predecessor lists, which must give the same class sequence. The last line is
+``filter`` (the causal forward filter), the best of ``--repeat`` calls each after one untimed call, against the simple
+reference: the textbook Viterbi over the dense (S, S) log-transition matrix, written out from the
+decoder's model (its chains, stay and leave probabilities), which must give the same class sequence. The last line is
 ``RESULT fsm_decoder_throughput <decode frames/s> frames/s filter_fps=... vs_dense_reference=...``;
 real time is the recordings' 20 frames/s.
 """
@@ -24,17 +24,27 @@ from rugbot import decoding, params  # noqa: E402
 from rugbot.taxonomy import N_CLASSES  # noqa: E402
 
 
-def dense_viterbi(d: decoding.FsmDecoder, proba: np.ndarray) -> np.ndarray:
-    """Textbook Viterbi over the full (S, S) log-transition matrix: the reference."""
+def dense_log_transitions(d: decoding.FsmDecoder) -> np.ndarray:
+    """(S, S) log-probabilities, ``[i, s]`` for i -> s, written out from the decoder's public model
+    (``first``/``last`` sub-states, ``p_leave``, ``exit_prob``), not from its predecessor lists."""
+    log_a = np.full((d.n_states, d.n_states), -np.inf)
+    with np.errstate(divide="ignore"):
+        for c in range(d.n_classes):
+            for i in range(d.first[c], d.last[c]):
+                log_a[i, i + 1] = 0.0                                  # the chain: probability 1
+            log_a[d.last[c], d.last[c]] = np.log1p(-d.p_leave[c])      # stay
+            for b in range(d.n_classes):                               # leave to an allowed successor
+                if d.exit_prob[c, b] > 0:
+                    log_a[d.last[c], d.first[b]] = np.log(d.p_leave[c] * d.exit_prob[c, b])
+    return log_a
+
+
+def dense_viterbi(d: decoding.FsmDecoder, log_a: np.ndarray, proba: np.ndarray) -> np.ndarray:
+    """Textbook Viterbi over the full (S, S) log-transition matrix, uniform start: the reference."""
     S = d.n_states
-    log_a = np.full((S, S), -np.inf)                       # log_a[i, s]: i -> s
-    for s in range(S):
-        for i, lw in zip(d._pred[s], d._logw[s]):
-            if np.isfinite(lw):
-                log_a[i, s] = lw
-    loge = np.log(np.maximum(proba, decoding._EPS))[:, d.state_class]
+    loge = np.log(np.maximum(proba, 1e-12))[:, d.state_class]   # the decoder's emission floor (module docstring)
     back = np.empty((len(proba), S), dtype=np.int64)
-    delta = d._log_init + loge[0]
+    delta = -np.log(S) + loge[0]
     for t in range(1, len(proba)):
         cand = delta[:, None] + log_a                      # (S, S)
         back[t] = cand.argmax(axis=0)
@@ -46,13 +56,15 @@ def dense_viterbi(d: decoding.FsmDecoder, proba: np.ndarray) -> np.ndarray:
     return d.state_class[path]
 
 
-def best(fn, repeat: int) -> float:
+def best(fn, repeat: int):
+    """(the shortest of ``repeat`` timed calls' seconds, the last call's result), after one untimed call."""
+    fn()
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
-        fn()
+        out = fn()
         times.append(time.perf_counter() - t0)
-    return min(times)
+    return min(times), out
 
 
 def main():
@@ -63,12 +75,11 @@ def main():
     a = ap.parse_args()
     d = decoding.FsmDecoder(np.full(N_CLASSES, a.min_dur), np.full(N_CLASSES, a.min_dur + 20.0))
     proba = np.random.default_rng(0).dirichlet(np.ones(N_CLASSES), size=a.frames)
-    ref = dense_viterbi(d, proba)
-    got = d.decode(proba)
+    log_a = dense_log_transitions(d)
+    t_dec, got = best(lambda: d.decode(proba), a.repeat)
+    t_fil, _ = best(lambda: d.filter(proba), a.repeat)
+    t_ref, ref = best(lambda: dense_viterbi(d, log_a, proba), max(1, a.repeat // 2))
     assert np.array_equal(got, ref), "decode disagrees with the dense reference Viterbi"
-    t_dec = best(lambda: d.decode(proba), a.repeat)
-    t_fil = best(lambda: d.filter(proba), a.repeat)
-    t_ref = best(lambda: dense_viterbi(d, proba), max(1, a.repeat // 2))
     fps = params.load("paper").recordings.fps
     n = a.frames
     print(f"{d.n_states} expanded states, {n} frames; decode agrees with the dense reference frame for frame")

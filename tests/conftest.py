@@ -42,28 +42,29 @@ def pytest_unconfigure(config):
 
 # Each worker's test seconds (setup + call + teardown), reported at the end of an xdist run: what
 # the suite waits for is its busiest worker, which --durations alone does not show.
-_WORKER_TIME = defaultdict(lambda: [0.0, set(), set()])
+_SECONDS = defaultdict(float)       # worker -> seconds
+_TESTS = defaultdict(set)           # worker -> node ids
+_GROUPS = defaultdict(set)          # worker -> xdist groups it ran
 
 
 def pytest_runtest_logreport(report):
     worker = getattr(report, "worker_id", None)          # set on the reports a worker sends the controller
     if worker is None:
         return
-    t = _WORKER_TIME[worker]
-    t[0] += report.duration
-    t[1].add(report.nodeid)
+    _SECONDS[worker] += report.duration
+    _TESTS[worker].add(report.nodeid)
     group = dict(report.user_properties).get("xdist_group")     # pytest_collection_modifyitems puts it there
     if group:
-        t[2].add(group)
+        _GROUPS[worker].add(group)
 
 
 def pytest_terminal_summary(terminalreporter):
-    if not _WORKER_TIME:
+    if not _SECONDS:
         return
     terminalreporter.write_sep("=", "test seconds by worker (setup + call + teardown)")
-    for worker, (secs, ids, groups) in sorted(_WORKER_TIME.items()):
-        held = f", holding group {', '.join(sorted(groups))}" if groups else ""
-        terminalreporter.write_line(f"{worker}: {secs:.1f} s in {len(ids)} tests{held}")
+    for worker in sorted(_SECONDS):
+        held = f", holding group {', '.join(sorted(_GROUPS[worker]))}" if _GROUPS[worker] else ""
+        terminalreporter.write_line(f"{worker}: {_SECONDS[worker]:.1f} s in {len(_TESTS[worker])} tests{held}")
 
 
 @pytest.fixture
@@ -112,11 +113,14 @@ def problem():
     return w.subset(tr), y[tr], w.subset(te), y[te]
 
 
+QUICK_GROUP = "quick"
+
+
 def pytest_collection_modifyitems(config, items):
     """With pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``), every test that reads the
     session's quick paper run or its cache goes to one worker, so that run is made once; the other
     tests share the other worker. Without xdist the mark does nothing."""
     for item in items:
         if {"quick_paper", "quick_cache"} & set(getattr(item, "fixturenames", ())):
-            item.add_marker(pytest.mark.xdist_group("quick"))
-            item.user_properties.append(("xdist_group", "quick"))    # the report names it (the summary above)
+            item.add_marker(pytest.mark.xdist_group(QUICK_GROUP))
+            item.user_properties.append(("xdist_group", QUICK_GROUP))    # the report names it (the summary above)

@@ -19,12 +19,20 @@ TINY = {"models.transformer.d_model": 16, "models.transformer.heads": 2, "models
 
 
 @pytest.fixture
-def cal(tmp_out, monkeypatch):
-    """A fresh calibration cache with few rounds, and a count of the measurements made."""
+def few_rounds(monkeypatch):
+    """Calibrations with few timed rounds, nothing remembered in this process before or after; the
+    cache is whichever the test has (the session's, unless it asks for ``tmp_out``)."""
     monkeypatch.setattr(calibration, "REPS", {"attention": 2, "lstm_kernel": 2})
     monkeypatch.setattr(calibration, "WARMUP", 1)
     monkeypatch.setattr(calibration, "MIN_REPS", 2)
     calibration.reset()
+    yield
+    calibration.reset()
+
+
+@pytest.fixture
+def cal(tmp_out, few_rounds, monkeypatch):
+    """A fresh calibration cache with few rounds, and a count of the measurements made."""
     calls = []
     real = calibration.measure
 
@@ -32,8 +40,7 @@ def cal(tmp_out, monkeypatch):
         calls.append(option)
         return real(option, *a, **kw)
     monkeypatch.setattr(calibration, "measure", counted)
-    yield calls
-    calibration.reset()
+    return calls
 
 
 def tiny(**over):
@@ -44,20 +51,13 @@ def engine(p, model):
     return resolve(p.train, model, models=p.models, width=p.windows.width)
 
 
-def test_the_suite_calibrates_in_a_cache_of_its_own_never_the_users(monkeypatch):
+def test_the_suite_calibrates_in_a_cache_of_its_own_never_the_users(few_rounds):
     """A test that resolves ``auto`` without a private cache (no ``tmp_out``) measures into the
     session's cache (tests/conftest.py), not the one of the person running the suite -- RUGBOT_CACHE,
     else <repo>/.cache -- whose calibrations their ``make paper`` would then read."""
     from rugbot.cache import cache_dir
-    monkeypatch.setattr(calibration, "REPS", {"attention": 2, "lstm_kernel": 2})
-    monkeypatch.setattr(calibration, "WARMUP", 1)
-    monkeypatch.setattr(calibration, "MIN_REPS", 2)
-    calibration.reset()
-    try:
-        p = tiny(attention="auto", lstm_kernel="auto", batch_size=8)   # shapes no other test measures
-        rec = calibration.manifest_record(p, cuda_available=False)
-    finally:
-        calibration.reset()
+    p = tiny(attention="auto", lstm_kernel="auto", batch_size=8)   # shapes no other test measures
+    rec = calibration.manifest_record(p, cuda_available=False)
     assert os.environ.get("RUGBOT_TEST_SESSION_CACHE"), "the session has no cache of its own (tests/conftest.py)"
     session = Path(os.environ["RUGBOT_TEST_SESSION_CACHE"]).resolve()
     users = Path(os.environ.get("RUGBOT_TEST_USERS_CACHE") or REPO_ROOT / ".cache").resolve()
