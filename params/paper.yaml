@@ -108,7 +108,7 @@ train:                      # §2.4
   bootstrap: 1000
 
 models:                     # §2.4
-  logreg: {C: 1.0, max_iter: 300}
+  logreg: {C: 1.0, max_iter: 300, threads: null}   # threads: BLAS threads of a fit; null = one per core, as the committed runs (1: benchmarks/logreg_threads.py)
   lstm: {hidden: 192, layers: 2}
   conv1d: {channels: [64, 128], kernel: 3}
   transformer: {d_model: 128, layers: 2, heads: 4, ff: 256, dropout: 0.1, positional: sinusoidal}

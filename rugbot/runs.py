@@ -345,7 +345,7 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
         pva = m.predict(xva)
     wall = time.perf_counter() - t0
     h = m.history
-    hist = asdict(h) if h is not None else {"converged": getattr(m, "converged", None)}
+    hist = asdict(h) if h is not None else {"converged": m.converged, "blas_threads": m.blas_threads}
     result = RunResult(spec=spec.as_dict(), key=spec.key, train_windows=len(xtr),
                        test=metrics.evaluate(yte, pred), val=metrics.evaluate(yva, pva),
                        y_true=yte, y_pred=pred, proba=proba, clips=cte, state=m.state_bytes(),

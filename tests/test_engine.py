@@ -622,7 +622,8 @@ def test_run_keys_are_pinned():
     the code before the engine config gave, for the same toy table)."""
     df = toy.frame_table(n_sim=4, n_real=(2, 1, 2), frames=120, noise=0.6, seed=1)
     # quick's run cap as it was when these keys were pinned (params/quick.yaml now caps at 2,000)
-    p = load("quick", overrides={"train.device": "cpu", "train.max_train_windows": 4000})
+    # and the LogReg's BLAS threads as they were (quick sets models.logreg.threads: 1, which is keyed)
+    p = load("quick", overrides={"train.device": "cpu", "train.max_train_windows": 4000, "models.logreg.threads": None})
     assert {m: runs.make_spec(p, df, m).key for m in ("logreg_frame", "logreg_window", "lstm", "conv1d", "transformer")} == {
         "logreg_frame": "743d4b104fd832f3", "logreg_window": "dca44c775bbdec24", "lstm": "c5cfe547e1c6e35c",
         "conv1d": "b1eb371a1aa335f1", "transformer": "5a4c9a0fefc86986"}

@@ -55,7 +55,9 @@ def test_quick_states_only_what_differs_from_paper():
         assert k in paper and paper[k] != v, k
     q, pp = params.load("quick"), params.load("paper")
     assert q.profile == "quick" and q.sim.episodes == 6 and q.warp == pp.warp and q.tracking == pp.tracking
-    assert q.models == pp.models and q.train.lr == pp.train.lr and q.train.device == pp.train.device
+    same = {"logreg": {"threads"}}    # quick fits its LogReg on one BLAS thread; the models are the paper's
+    assert q.models.model_dump(exclude=same) == pp.models.model_dump(exclude=same) and q.models.logreg.threads == 1
+    assert q.train.lr == pp.train.lr and q.train.device == pp.train.device
 
 
 def test_a_params_file_can_state_only_its_differences(tmp_path):

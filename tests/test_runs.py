@@ -148,6 +148,33 @@ def test_run_many_one_run_per_core_matches_sequential(tmp_path, monkeypatch, tab
     assert all(r.cached for r in runs.run_many(specs, table, workers=2, progress=False))
 
 
+def test_logreg_threads_one_fits_on_one_blas_thread_in_a_pool_and_here_and_is_keyed(tmp_path, monkeypatch, table):
+    """``models.logreg.threads: 1`` fits and predicts on one BLAS thread, in a pool's worker and in this
+    process, and gives the process its own threads back. The default (null) leaves BLAS as the
+    process has it: one thread per core in each worker, as the committed runs fitted. Set, the option
+    is in the run's key; unset, the key is the one it always was."""
+    from threadpoolctl import threadpool_limits
+
+    from rugbot.models.logreg import blas_thread_count
+
+    def with_threads(n):
+        p = quick()
+        return p.model_copy(update={"models": p.models.model_copy(update={"logreg": p.models.logreg.model_copy(update={"threads": n})})})
+    one = [runs.make_spec(with_threads(1), table, "logreg_window", seed=s) for s in (0, 1)]
+    default = [runs.make_spec(with_threads(None), table, "logreg_window", seed=s) for s in (0, 1)]
+    assert "threads" not in default[0].hyper and one[0].hyper["threads"] == 1 and one[0].key != default[0].key
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "a"))
+    assert [r.history["blas_threads"] for r in runs.run_many(one + default, table, workers=2, progress=False)] == \
+        [1, 1, blas_thread_count(), blas_thread_count()]
+    pooled = runs.load(one[0])
+    monkeypatch.setenv("RUGBOT_CACHE", str(tmp_path / "b"))
+    with threadpool_limits(limits=2, user_api="blas"):             # the process as a 2-core host has it
+        here = runs.run(one[0], table, progress=False, threads=1)
+        assert here.history["blas_threads"] == 1 and blas_thread_count() == 2
+        assert runs.run(default[1], table, progress=False, threads=1).history["blas_threads"] == 2
+    assert here.state == pooled.state and np.array_equal(here.proba, pooled.proba)
+
+
 def test_notebook_04_executes_in_the_quick_profile(quick_paper):
     import pandas as pd
 

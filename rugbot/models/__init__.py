@@ -37,8 +37,8 @@ def label(name: str, width: int = 11) -> str:
 def hyper_params(name: str, params) -> dict:
     """The model's own hyper-parameters from ``params.models`` (JSON-friendly)."""
     m = params.models
-    if name.startswith("logreg"):
-        return m.logreg.model_dump(mode="json")
+    if name.startswith("logreg"):   # threads: absent unless set, so every other run keeps the key it had
+        return m.logreg.model_dump(mode="json", exclude={"threads"} if m.logreg.threads is None else None)
     if name == "lstm":
         return m.lstm.model_dump(mode="json")
     if name == "conv1d":

@@ -5,9 +5,18 @@ n x 143 float32, ~170 MB at paper scale).
 
 scikit-learn is imported where it is used: every section's kernel imports this module (through
 the run store), and most only read stored results; the import was 2.3 s of each kernel's start
-on the host without AMX (``python -X importtime``)."""
+on the host without AMX (``python -X importtime``).
+
+BLAS threads (``models.logreg.threads``): lbfgs spends its time in OpenBLAS products (numpy's and
+scipy's), which start one thread per core in every process unless told otherwise -- in each of a
+pool's one-thread workers too, where two workers' spinning threads on two cores made the paper's
+windowed fit 7.4x slower than on one thread each (``benchmarks/logreg_threads.py --profile paper``).
+The default (None) leaves them so, as the committed runs fitted. ``threads: 1`` fits and predicts
+on one: the same function, but lbfgs stops at ``max_iter`` unconverged at paper scale, so the order
+of a product's sums moves its weights (and with the default, they follow the host's core count)."""
 from __future__ import annotations
 
+import contextlib
 import io
 import warnings
 
@@ -19,12 +28,33 @@ from rugbot.windows import Windows
 _P = LogRegParams()   # the defaults live in rugbot/params/
 
 
+def blas_thread_count() -> int:
+    """The threads this process's BLAS libraries would use now (the largest, if they differ)."""
+    from threadpoolctl import threadpool_info
+    return max((i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"), default=1)
+
+
+@contextlib.contextmanager
+def blas_threads(threads: int | None):
+    """Fit and predict on ``threads`` BLAS threads (None: as the process has them, by default one
+    per core); the process's own count comes back after."""
+    if threads is None:
+        yield
+        return
+    import sklearn.linear_model  # noqa: F401  (loads scipy's OpenBLAS: a limit reaches only the libraries loaded)
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=threads, user_api="blas"):
+        yield
+
+
 class LogRegClassifier:
-    def __init__(self, window: bool = False, C: float = _P.C, max_iter: int = _P.max_iter, seed: int = 0, progress: bool = True):
-        self.window, self.C, self.max_iter, self.seed = window, C, max_iter, seed
+    def __init__(self, window: bool = False, C: float = _P.C, max_iter: int = _P.max_iter, threads: int | None = _P.threads,
+                 seed: int = 0, progress: bool = True):
+        self.window, self.C, self.max_iter, self.threads, self.seed = window, C, max_iter, threads, seed
         self.pipe = None
         self.history = None
         self.converged = None
+        self.blas_threads = None   # the BLAS threads the fit ran on (a run's history records it)
 
     def _x(self, windows: Windows) -> np.ndarray:
         return windows.flat() if self.window else windows.center()   # (n, W*F) or (n, F)
@@ -36,20 +66,23 @@ class LogRegClassifier:
         from sklearn.preprocessing import StandardScaler
         self.pipe = make_pipeline(StandardScaler(), LogisticRegression(
             C=self.C, class_weight="balanced", max_iter=self.max_iter, random_state=self.seed))
-        with warnings.catch_warnings(record=True) as caught:
+        with warnings.catch_warnings(record=True) as caught, blas_threads(self.threads):
             warnings.simplefilter("always", ConvergenceWarning)
+            self.blas_threads = blas_thread_count()
             self.pipe.fit(self._x(windows), np.asarray(y))
         self.converged = not any(issubclass(w.category, ConvergenceWarning) for w in caught)
         return self
 
     def predict_proba(self, windows: Windows) -> np.ndarray:
-        p = self.pipe.predict_proba(self._x(windows))
+        with blas_threads(self.threads):
+            p = self.pipe.predict_proba(self._x(windows))
         out = np.zeros((len(p), 7), dtype=np.float64)       # classes the model saw, in place
         out[:, self.pipe.classes_] = p
         return out
 
     def predict(self, windows: Windows) -> np.ndarray:
-        return self.pipe.predict(self._x(windows))
+        with blas_threads(self.threads):
+            return self.pipe.predict(self._x(windows))
 
     # The fitted state as plain arrays in an .npz (no pickle: loading a stored run never runs code)
     _SCALER = ("mean_", "var_", "scale_", "n_samples_seen_")

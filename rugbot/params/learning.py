@@ -108,6 +108,11 @@ class LogRegParams(_Section):
 
     C: float = Field(1.0, gt=0, le=1e6, description="inverse regularisation strength (scikit-learn default)")
     max_iter: int = Field(300, ge=1, le=100_000, description="lbfgs iterations")
+    threads: int | None = Field(None, ge=1, le=1024, description=(
+        "BLAS threads of the fit (lbfgs's products): null = as the process has them (OpenBLAS: one per "
+        "core, in each of a pool's workers too; the committed runs); 1 = one, host-independent and "
+        "7x faster in a pool of two workers at paper scale (benchmarks/logreg_threads.py). lbfgs stops "
+        "at max_iter unconverged at paper scale, so the two give different weights; keyed when set"))
 
 
 class LSTMParams(_Section):
