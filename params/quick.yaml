@@ -16,7 +16,7 @@ recordings:                 # §3.2
   frames_per_clip: 240      # surrogate: whole knots that fit; 240 gives two, so real clips hold ADVANCE too
 
 models:
-  logreg: {threads: 1}      # one BLAS thread a fit, in each of the pool's workers: 7x faster at paper scale (benchmarks/logreg_threads.py); the paper profile keeps null, as its committed runs
+  logreg: {threads: 1}      # one BLAS thread a fit, in each of the pool's workers: 6x faster at paper scale (benchmarks/logreg_threads.py); the paper profile keeps null, as its committed runs
 
 train:                      # §2.4
   batch_size: 128           # smaller than the paper's 512 so a couple of thousand windows still give ~30 steps

@@ -10,10 +10,11 @@ on the host without AMX (``python -X importtime``).
 BLAS threads (``models.logreg.threads``): lbfgs spends its time in OpenBLAS products (numpy's and
 scipy's), which start one thread per core in every process unless told otherwise -- in each of a
 pool's one-thread workers too, where two workers' spinning threads on two cores made the paper's
-windowed fit 7.4x slower than on one thread each (``benchmarks/logreg_threads.py --profile paper``).
-The default (None) leaves them so, as the committed runs fitted. ``threads: 1`` fits and predicts
-on one: the same function, but lbfgs stops at ``max_iter`` unconverged at paper scale, so the order
-of a product's sums moves its weights (and with the default, they follow the host's core count)."""
+windowed fit 6.0x slower than on one thread each (``benchmarks/logreg_threads.py --profile paper``,
+a 2-core AMD host). The default (None) leaves them so, as the committed runs fitted. ``threads: 1``
+fits and predicts on one: the same function, but lbfgs stops at ``max_iter`` unconverged at paper
+scale, so the order of a product's sums moves its weights (and with the default, they follow the
+host's core count)."""
 from __future__ import annotations
 
 import contextlib

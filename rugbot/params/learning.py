@@ -111,7 +111,7 @@ class LogRegParams(_Section):
     threads: int | None = Field(None, ge=1, le=1024, description=(
         "BLAS threads of the fit (lbfgs's products): null = as the process has them (OpenBLAS: one per "
         "core, in each of a pool's workers too; the committed runs); 1 = one, host-independent and "
-        "7x faster in a pool of two workers at paper scale (benchmarks/logreg_threads.py). lbfgs stops "
+        "6x faster in a pool of two workers at paper scale (benchmarks/logreg_threads.py). lbfgs stops "
         "at max_iter unconverged at paper scale, so the two give different weights; keyed when set"))
 
 
