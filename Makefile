@@ -48,12 +48,13 @@ quick: setup
 	@mkdir -p out/quick/executed
 	$(PAPERMILL) notebooks/00_paper.ipynb out/quick/executed/00_paper.ipynb -p profile quick
 
-# Two processes (pytest-xdist): the tests of the session's quick paper run in one, the rest in the other.
+# Two processes (pytest-xdist): the tests of the session's quick paper run in one, first; those that read only
+# its cache last, in whichever is free then; the rest between (tests/conftest.py).
 # --durations=25 prints the slowest tests, so every run (CI's too) shows where the suite's time goes.
 TEST_WORKERS ?= 2
 
 test: setup
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=25 tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --no-loadscope-reorder --durations=25 tests
 
 # Regenerate environment.lock from the ranges in pyproject.toml (CPython 3.11, Linux x86-64).
 lock:

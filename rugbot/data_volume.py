@@ -197,14 +197,12 @@ def appearance_rows(params: Params, fr: pd.DataFrame, X: np.ndarray, ok: np.ndar
         import os
         import tempfile
         from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
 
-        from rugbot.workers import die_with_parent
+        from rugbot.workers import pool_options
         with tempfile.TemporaryDirectory(prefix="rugbot-dv-") as d:
             path = os.path.join(d, "X.npy")
             np.save(path, np.asarray(X, np.float32))
-            with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn"),
-                                     initializer=die_with_parent, initargs=(os.getpid(),)) as ex:
+            with ProcessPoolExecutor(min(workers, len(jobs)), **pool_options()) as ex:
                 got = list(ex.map(_fit_predict, *zip(*[(path, jobs[i], y[jobs[i]], test, vp, params.seed) for i in order_])))
     else:
         got = [_fit_predict(X, jobs[i], y[jobs[i]], test, vp, params.seed) for i in order_]

@@ -54,13 +54,10 @@ def out_of_fold(jobs: list, workers: int = 1) -> list[np.ndarray]:
             tasks.append((X, y, tr, te, seed, max_iter))
             where.append((j, te))
     if workers > 1 and len(tasks) > 1:
-        import os
         from concurrent.futures import ProcessPoolExecutor
-        from multiprocessing import get_context
 
-        from rugbot.workers import die_with_parent
-        with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn"),
-                                 initializer=die_with_parent, initargs=(os.getpid(),)) as ex:
+        from rugbot.workers import pool_options
+        with ProcessPoolExecutor(min(workers, len(tasks)), **pool_options()) as ex:
             parts = list(ex.map(fold_proba, *zip(*tasks)))
     else:
         parts = [fold_proba(*t) for t in tasks]

@@ -21,14 +21,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import platform
 import time
 import weakref
 from concurrent.futures import ProcessPoolExecutor, as_completed
 import copy
 from dataclasses import asdict, dataclass, field, fields
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +41,7 @@ from rugbot.params import MODELS, REGIMES, Params, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
 from rugbot.train import torch_threads
 from rugbot.windows import from_frame_table
+from rugbot.workers import pool_options
 
 STORE_VERSION = 3   # bump when the meaning of a stored result changes (2: checked .npz, no pickle;
                     # 3: test curve and every weights option's scores in the history)
@@ -357,13 +356,10 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
 _WORKER_TABLE: pd.DataFrame | None = None
 
 
-def _init_worker(frame_table: pd.DataFrame, parent_pid: int | None = None) -> None:
+def _init_worker(frame_table: pd.DataFrame) -> None:
     global _WORKER_TABLE
     import torch
 
-    from rugbot.workers import die_with_parent
-    if parent_pid is not None:
-        die_with_parent(parent_pid)              # a killed kernel leaves no worker training for nobody
     torch.set_num_threads(1)
     _WORKER_TABLE = frame_table
 
@@ -410,8 +406,7 @@ def run_many(specs: list[RunSpec], frame_table: pd.DataFrame, workers: int = 1, 
                 by_key[k] = run(s, frame_table, progress=progress, threads=lone)
                 done(k, by_key[k])
         else:
-            with ProcessPoolExecutor(min(workers, len(todo)), mp_context=get_context("spawn"),
-                                     initializer=_init_worker, initargs=(frame_table, os.getpid())) as ex:
+            with ProcessPoolExecutor(min(workers, len(todo)), **pool_options(_init_worker, frame_table)) as ex:
                 # longest first, so a long run does not start last while the other cores idle
                 order = sorted(todo, key=lambda k: -cost[k])
                 futs = {ex.submit(_work, todo[k]): k for k in order}

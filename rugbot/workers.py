@@ -1,46 +1,182 @@
-"""Worker processes that die with their parent.
+"""The package's worker pools: started cheaply, run in their creator's environment, and die with it.
 
-The pools of this package (the sim episodes, the surrogate clips, the training runs) start
-``spawn`` workers. If the process that started them is killed -- a kernel interrupted hard, a
-papermill run stopped with SIGKILL -- the workers must not go on computing and writing runs
-for nobody. :func:`die_with_parent` is called in every pool initializer:
+Every pool of this package (the sim episodes, the surrogate clips, the training runs, the
+grouped folds, the closed-loop episodes) is built from :func:`pool_options`:
 
-* on Linux, ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` asks the kernel to send the worker SIGTERM the
-  moment its parent thread exits;
-* everywhere, a daemon thread checks once a second that the parent is still the process that
-  started the pool, and ends the worker otherwise (covers other systems and the race in which
-  the parent dies before the ``prctl`` call).
+* **forkserver, torch imported once.** Workers are forked from a server process that has
+  imported :data:`PRELOAD` (torch, pandas and the training code) and nothing else: no OpenGL,
+  MuJoCo or kernel state, so each worker starts as clean as a spawned interpreter, without
+  paying for a fresh ``import torch`` (``benchmarks/pool_start.py`` measures the difference).
+  The server is started once per process, by its first pool, and keeps the modules of that
+  moment: after editing ``rugbot/``, restart the kernel, as for the kernel's own imports.
+* **the creator's environment.** The server keeps the environment it was started with; each
+  worker takes the creator's ``os.environ`` as it is when the pool is built (the cache, the
+  output folder, the progress log, ``MUJOCO_GL``) before anything else runs.
+* **dies with its creator.** If the process that built the pool is killed -- a kernel
+  interrupted hard, a papermill run stopped with SIGKILL -- the workers must not go on
+  computing and writing runs for nobody. A daemon thread checks once a second that the creator
+  is still alive (by pid and start time) and ends the worker otherwise; on Linux
+  ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` also ends it the moment its own parent (the server) exits.
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
+import multiprocessing
 import os
 import signal
 import sys
 import threading
+import time
 
 PR_SET_PDEATHSIG = 1
+#: what the fork server imports before it forks any worker: what every training worker needs first
+#: (torch's optimizers import ``torch._dynamo`` when the first one is built: ~0.8 s of CPU a worker)
+PRELOAD = ("rugbot.runs", "torch._dynamo")
 
 
-def _parent_gone(parent_pid: int) -> bool:
-    return os.getppid() != parent_pid
+_STOP_AT_EXIT = []
 
 
-def _watch(parent_pid: int, interval_s: float) -> None:
+def context():
+    """The start method of every pool: ``forkserver`` with :data:`PRELOAD` imported in the server."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(list(PRELOAD))   # read when the server starts (this process's first pool)
+    if not _STOP_AT_EXIT:
+        _STOP_AT_EXIT.append(atexit.register(stop_helpers))
+        _before_kernel_shutdown(stop_helpers)
+    return ctx
+
+
+def stop_helpers() -> None:
+    """Stop and reap the helper processes this process's pools started: the fork server and
+    multiprocessing's resource tracker. Run at exit, and in a Jupyter kernel when it is asked to
+    shut down (before ipykernel signals its children).
+
+    The server reaps the workers it forked once their pools are shut down; reaping the server
+    passes their CPU seconds to this process's children, where a paper run's ``cpu_seconds`` (the
+    MANIFEST, each section's "cores busy") counts them. Left alone, a kernel's helpers are
+    signalled by ipykernel at shutdown and never reaped, so the kernel waits out its children
+    until its manager kills it (about 2.5 s a section), its exit handlers never run, and the
+    workers' seconds are lost."""
+    stop_server()
+    try:
+        from multiprocessing import resource_tracker
+        rt = resource_tracker._resource_tracker
+        if getattr(rt, "_fd", None) is not None:
+            rt._stop()
+    except (AttributeError, OSError, ChildProcessError):
+        pass
+
+
+def _before_kernel_shutdown(fn) -> None:
+    """Call ``fn`` first when the Jupyter kernel this runs in (if any) handles a shutdown request."""
+    mod = sys.modules.get("ipykernel.kernelbase")
+    if mod is None:
+        return
+    try:
+        from IPython import get_ipython
+        kernel = getattr(get_ipython(), "kernel", None)
+    except ImportError:
+        return
+    original = getattr(kernel, "_at_shutdown", None)
+    if original is None or getattr(original, "rugbot_hook", False):
+        return
+
+    async def at_shutdown():
+        fn()
+        await original()
+
+    at_shutdown.rugbot_hook = True
+    kernel._at_shutdown = at_shutdown
+
+
+def stop_server(timeout_s: float = 10.0) -> None:
+    """Stop this process's fork server, if it has one, and reap it (see :func:`stop_helpers`)."""
+    from multiprocessing import forkserver
+
+    fs = forkserver._forkserver
+    pid, alive = getattr(fs, "_forkserver_pid", None), getattr(fs, "_forkserver_alive_fd", None)
+    if pid is None or alive is None:
+        return
+    os.close(alive)                              # the server's signal to stop once no worker holds it
+    fs._forkserver_alive_fd = None
+    try:        # and at once: it forks nothing more, and its finished workers are reaped (their pools joined
+        os.kill(pid, signal.SIGTERM)             # them); its interpreter's exit with torch loaded costs ~0.8 s
+    except ProcessLookupError:
+        pass
+    deadline = time.monotonic() + timeout_s
+    try:
+        while not os.waitpid(pid, os.WNOHANG)[0] and time.monotonic() < deadline:
+            time.sleep(0.02)
+    except ChildProcessError:
+        pass
+    addr = getattr(fs, "_forkserver_address", None)
+    if isinstance(addr, str) and not addr.startswith("\0"):   # a socket file (no abstract namespace)
+        try:
+            os.unlink(addr)
+        except OSError:
+            pass
+    fs._forkserver_pid = fs._forkserver_address = None
+
+
+def pool_options(initializer=None, *args) -> dict:
+    """Keyword arguments for ``ProcessPoolExecutor`` (``mp_context``, ``initializer``, ``initargs``):
+    the workers of :func:`context`, in this process's environment, ending with this process, then
+    ``initializer(*args)`` if given. For a ``multiprocessing.Pool``, ``context().Pool(n,
+    initializer=o["initializer"], initargs=o["initargs"])`` with ``o`` these options."""
+    return {"mp_context": context(), "initializer": _start,
+            "initargs": (os.getpid(), _start_time(os.getpid()), dict(os.environ), initializer, args)}
+
+
+def _start(creator: int, started: str | None, env: dict, initializer, args) -> None:
+    os.environ.clear()
+    os.environ.update(env)                       # the creator's, not the server's
+    die_with_parent(creator, started)
+    if initializer is not None:
+        initializer(*args)
+
+
+def _start_time(pid: int) -> str | None:
+    """A process's start time (``/proc/<pid>/stat`` field 22), so a reused pid is not taken for it."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _parent_gone(parent_pid: int, started: str | None = None) -> bool:
+    try:
+        os.kill(parent_pid, 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    try:                                         # a zombie, or another process under a reused pid
+        with open(f"/proc/{parent_pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        return fields[0] == "Z" or (started is not None and fields[19] != started)
+    except (OSError, IndexError):
+        return False
+
+
+def _watch(parent_pid: int, started: str | None, interval_s: float) -> None:
     ev = threading.Event()
     while not ev.wait(interval_s):
-        if _parent_gone(parent_pid):
+        if _parent_gone(parent_pid, started):
             os._exit(1)                          # nothing to flush: results go to the dead parent
 
 
-def die_with_parent(parent_pid: int, interval_s: float = 1.0) -> None:
-    """Make this (worker) process end when ``parent_pid`` -- the pool's creator -- dies."""
+def die_with_parent(parent_pid: int, started: str | None = None, interval_s: float = 1.0) -> None:
+    """Make this (worker) process end when ``parent_pid`` -- the pool's creator, started at
+    ``started`` (:func:`_start_time`) -- is gone."""
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
         except (OSError, AttributeError):
             pass                                 # the watchdog below still ends the worker
-    if _parent_gone(parent_pid):
+    if _parent_gone(parent_pid, started):
         os._exit(1)
-    threading.Thread(target=_watch, args=(parent_pid, interval_s), daemon=True, name="parent-watchdog").start()
+    threading.Thread(target=_watch, args=(parent_pid, started, interval_s), daemon=True, name="parent-watchdog").start()

@@ -2,6 +2,7 @@ import os
 import shutil
 import tempfile
 from collections import defaultdict
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,6 +20,7 @@ headless()   # the whole session, papermill kernels included, renders headless
 # `make paper` trusts -- a calibration the suite measured beside its other worker would be skewed.
 SESSION_CACHE_ENV = "RUGBOT_TEST_SESSION_CACHE"   # the session's own cache
 USERS_CACHE_ENV = "RUGBOT_TEST_USERS_CACHE"       # RUGBOT_CACHE as pytest found it ("" when unset)
+QUICK_CACHE_ENV = "RUGBOT_TEST_QUICK_CACHE"       # the session's quick-profile data and runs (quick_cache)
 
 
 def pytest_configure(config):
@@ -29,14 +31,15 @@ def pytest_configure(config):
     if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get(SESSION_CACHE_ENV):
         return                                            # an xdist worker: the controller made it
     d = tempfile.mkdtemp(prefix="rugbot-test-cache-")
-    config._rugbot_session_cache = d
+    q = tempfile.mkdtemp(prefix="rugbot-test-quick-")
+    config._rugbot_session_cache = [d, q]
     os.environ[USERS_CACHE_ENV] = os.environ.get("RUGBOT_CACHE", "")
     os.environ[SESSION_CACHE_ENV] = os.environ["RUGBOT_CACHE"] = d
+    os.environ[QUICK_CACHE_ENV] = q
 
 
 def pytest_unconfigure(config):
-    d = getattr(config, "_rugbot_session_cache", None)
-    if d:
+    for d in getattr(config, "_rugbot_session_cache", None) or ():
         shutil.rmtree(d, ignore_errors=True)
 
 
@@ -77,9 +80,11 @@ def tmp_out(tmp_path, monkeypatch):
 
 
 @pytest.fixture(scope="session")
-def quick_cache(tmp_path_factory):
-    """One cache for the quick-profile data and runs, shared by every test that reads them."""
-    return tmp_path_factory.mktemp("quick-cache")
+def quick_cache():
+    """One cache for the quick-profile data and runs, shared by every test that reads them, in
+    both pytest-xdist workers (the controller makes it; its entries are written atomically, so a
+    worker reads what the other has finished and makes only what is missing)."""
+    return Path(os.environ[QUICK_CACHE_ENV])
 
 
 @pytest.fixture(scope="session")
@@ -113,14 +118,27 @@ def problem():
     return w.subset(tr), y[tr], w.subset(te), y[te]
 
 
-QUICK_GROUP = "quick"
+QUICK_GROUP = "quick"              # the tests that read the session's quick paper run
+QUICK_CACHE_GROUP = "quick-cache"  # those that read only its cache: the data and the runs it trains
 
 
 def pytest_collection_modifyitems(config, items):
-    """With pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup``), every test that reads the
-    session's quick paper run or its cache goes to one worker, so that run is made once; the other
-    tests share the other worker. Without xdist the mark does nothing."""
+    """With pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup --no-loadscope-reorder``):
+
+    * every test that reads the session's quick paper run goes to one worker, so that run is made
+      once, and first, so it starts at once;
+    * the tests that read only the quick cache (the browser's JupyterLab on it, the quick clips)
+      form one group, last, so the other worker takes them after its own tests, by when the quick
+      run has made the data and runs they read (they make what is still missing);
+    * the other tests are shared by both workers in between.
+
+    Without xdist the marks do nothing and the order is the one below."""
+    first, middle, last = [], [], []
     for item in items:
-        if {"quick_paper", "quick_cache"} & set(getattr(item, "fixturenames", ())):
-            item.add_marker(pytest.mark.xdist_group(QUICK_GROUP))
-            item.user_properties.append(("xdist_group", QUICK_GROUP))    # the report names it (the summary above)
+        names = set(getattr(item, "fixturenames", ()))
+        group = QUICK_GROUP if "quick_paper" in names else QUICK_CACHE_GROUP if "quick_cache" in names else None
+        if group:
+            item.add_marker(pytest.mark.xdist_group(group))
+            item.user_properties.append(("xdist_group", group))    # the report names it (the summary above)
+        (first if group == QUICK_GROUP else last if group else middle).append(item)
+    items[:] = first + middle + last

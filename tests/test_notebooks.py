@@ -447,17 +447,19 @@ def test_utilisation_counts_idle_core_seconds_and_skips_records_without_cpu(tmp_
 
 
 def test_a_section_kernels_workers_are_counted_in_its_cpu_seconds(tmp_out, tmp_path):
-    """papermill reaps the section's kernel, and the kernel the pool it joined, before the next
+    """papermill reaps the section's kernel, the kernel the package's fork server (rugbot.workers,
+    when the kernel is asked to shut down) and the server the workers it forked, before the next
     section starts, so RUSAGE_CHILDREN's delta around one execution is that section's CPU time."""
     import nbformat as nbf
     d = tmp_path / "nbs"
     d.mkdir()
+    (d / "burnmod.py").write_text("import time\n\ndef burn(s):\n    t = time.process_time()\n"
+                                  "    while time.process_time() - t < s:\n        pass\n    return s\n")
     nb = nbf.v4.new_notebook()
     p = nbf.v4.new_code_cell('profile = "quick"')
     p.metadata["tags"] = ["parameters"]
-    burn = ("import time\nfrom concurrent.futures import ProcessPoolExecutor\n"
-            "def burn(s):\n    t = time.process_time()\n    while time.process_time() - t < s:\n        pass\n    return s\n"
-            "with ProcessPoolExecutor(2) as ex:\n    print(sum(ex.map(burn, [1.5, 1.5])))")
+    burn = ("from concurrent.futures import ProcessPoolExecutor\nfrom burnmod import burn\nfrom rugbot.workers import pool_options\n"
+            "with ProcessPoolExecutor(2, **pool_options()) as ex:\n    print(sum(ex.map(burn, [1.5, 1.5])))")
     nb.cells = [p, nbf.v4.new_code_cell(burn)]
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nbf.write(nb, d / "01_burn.ipynb")

@@ -373,7 +373,8 @@ def test_broken_cache_entries_are_regenerated_and_never_drop_a_good_clip(quick_c
     import shutil
     src, cl = quick_clips
     cache = tmp_path / "cache"
-    shutil.copytree(src, cache, ignore=shutil.ignore_patterns("runs", "embeddings", "sim"))
+    # not the entries being written now (the other worker's quick run writes this cache as it goes)
+    shutil.copytree(src, cache, ignore=shutil.ignore_patterns("runs", "embeddings", "sim", "*.tmp", "*.tmp.*"))
     monkeypatch.setenv("RUGBOT_CACHE", str(cache))
     want = recordings.dataset(P, progress=False)
     keep = cl[~cl["excluded"]].iloc[0]

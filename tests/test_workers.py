@@ -1,4 +1,5 @@
-"""Pool workers die with their parent: a SIGKILLed (or SIGTERMed) parent leaves no process behind."""
+"""Pool workers die with their parent: a SIGKILLed (or SIGTERMed) parent leaves no process behind,
+and they run in the environment their creator had when it built the pool."""
 import os
 import signal
 import subprocess
@@ -11,7 +12,6 @@ import pytest
 CHILD = textwrap.dedent("""
     import os, sys, time
     from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
     from rugbot import runs, toy, workers
 
     def pid_then_sleep(_):
@@ -21,17 +21,26 @@ CHILD = textwrap.dedent("""
     def forever(_):
         time.sleep(600)
 
+    def descendants(pid):
+        out = []
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                for c in f.read().split():
+                    out += [int(c)] + descendants(int(c))
+        return out
+
     if __name__ == "__main__":
         kind = sys.argv[1]
-        if kind == "runs":            # the training pool's own initializer, as run_many builds it
-            init, args = runs._init_worker, (toy.frame_table(n_sim=1, n_real=(1, 1, 1), frames=30, seed=0), os.getpid())
+        if kind == "runs":            # the training pool, as run_many builds it
+            opts = workers.pool_options(runs._init_worker, toy.frame_table(n_sim=1, n_real=(1, 1, 1), frames=30, seed=0))
         else:                         # the surrogate-clip pool's
-            init, args = workers.die_with_parent, (os.getpid(),)
-        ex = ProcessPoolExecutor(2, mp_context=get_context("spawn"), initializer=init, initargs=args)
+            opts = workers.pool_options()
+        ex = ProcessPoolExecutor(2, **opts)
         pids = set(ex.map(pid_then_sleep, range(8)))
         for _ in range(2):
             ex.submit(forever, 0)
         print(" ".join(map(str, sorted(pids))), flush=True)
+        print(" ".join(map(str, sorted(set(descendants(os.getpid())) - pids))), flush=True)
         time.sleep(600)
 """)
 
@@ -58,12 +67,33 @@ def test_killing_the_parent_ends_its_workers(tmp_path, kind, sig):
     try:
         line = parent.stdout.readline()
         pids = [int(p) for p in line.split()]
-        assert pids and all(_alive(p) for p in pids), line
+        assert len(pids) == 2 and all(_alive(p) for p in pids), line
+        others = [int(p) for p in parent.stdout.readline().split()]   # the fork server, the resource tracker
         parent.send_signal(sig)
         parent.wait(timeout=30)
         deadline = time.time() + 15
-        while time.time() < deadline and any(_alive(p) for p in pids):
+        while time.time() < deadline and any(_alive(p) for p in pids + others):
             time.sleep(0.2)
         assert not any(_alive(p) for p in pids), f"workers {pids} outlived their parent ({sig.name})"
+        assert not any(_alive(p) for p in others), f"helper processes {others} outlived their parent ({sig.name})"
     finally:
         parent.kill()
+
+
+def _env(name: str) -> str | None:
+    return os.environ.get(name)
+
+
+def test_workers_run_in_the_environment_their_creator_has_when_it_builds_the_pool(monkeypatch):
+    """The fork server keeps the environment of the first pool's time; each pool's workers take
+    their creator's as it is now (the cache folder, the progress log of the run that is going on)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from rugbot.workers import pool_options
+
+    got = []
+    for value in ("first", "second"):
+        monkeypatch.setenv("RUGBOT_TEST_POOL_ENV", value)
+        with ProcessPoolExecutor(2, **pool_options()) as ex:
+            got.append(set(ex.map(_env, ["RUGBOT_TEST_POOL_ENV"] * 4)))
+    assert got == [{"first"}, {"second"}]

@@ -185,11 +185,12 @@ def _episodes(args) -> tuple[list[dict], list[dict]]:
 
 def _pool_map(tasks: list, workers: int, progress: bool, desc: str) -> list:
     from concurrent.futures import ProcessPoolExecutor
-    from multiprocessing import get_context
+
+    from rugbot.workers import pool_options
 
     if workers <= 1 or len(tasks) <= 1:
         return [_episodes(t) for t in bar(tasks, desc=desc, disable=not progress)]
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=get_context("spawn")) as ex:
+    with ProcessPoolExecutor(min(workers, len(tasks)), **pool_options()) as ex:
         return list(bar(ex.map(_episodes, tasks), total=len(tasks), desc=desc, disable=not progress))
 
 

@@ -10,9 +10,7 @@ seal, or cannot be read, is rendered again.
 from __future__ import annotations
 
 import logging
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +20,7 @@ from rugbot.cache import cache_dir, check_sealed, data_stage, file_sha256, read_
 from rugbot.params import Params, stable_hash
 from rugbot.recordings.catalogue import clip_jobs
 from rugbot.recordings.labels import LabelError, read_boundaries, read_review
-from rugbot.workers import die_with_parent
+from rugbot.workers import pool_options
 
 log = logging.getLogger("rugbot.recordings")
 CLIP_COLUMNS = ("clip", "source", "split", "video", "labels", "calibration", "truth", "frames",
@@ -173,8 +171,7 @@ def _clip_records(jobs: list[dict], todo: list[dict], pj: dict, workers: int, pr
             recs.append(_process(j, pj))
             bar.update()
     if workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=get_context("spawn"),
-                                 initializer=die_with_parent, initargs=(os.getpid(),)) as ex:
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), **pool_options()) as ex:
             futs = [ex.submit(_process, j, pj) for j in todo]
             for f in as_completed(futs):
                 recs.append(f.result())

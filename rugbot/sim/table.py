@@ -9,8 +9,6 @@ seed and :data:`CODE_VERSION` (bump it when a change here alters the episodes).
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
-import os
 import time
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from rugbot.knot import ChoreographyError, knot_of
 from rugbot.params import Params, stable_hash
 from rugbot.sequences import runs_of
 from rugbot.taxonomy import NAMES
+from rugbot.workers import pool_options
 
 CODE_VERSION = "sim-2"   # sim-2: primitives execute the choreography of rugbot.knot
 # sim keys that do not change the episodes (how many processes, the figure resolution).
@@ -54,11 +53,8 @@ def paths(params: Params) -> tuple[Path, Path]:
 _CTX = None
 
 
-def _init(params_json: str, parent_pid: int | None = None):
+def _init(params_json: str):
     global _CTX
-    if parent_pid is not None:
-        from rugbot.workers import die_with_parent
-        die_with_parent(parent_pid)
     from rugbot.sim.episode import Context
     _CTX = Context(Params.model_validate_json(params_json))
 
@@ -118,8 +114,9 @@ def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.Da
             results.append(r)
             bar.update()
     else:
-        # spawn: a clean interpreter per worker (no inherited OpenGL or MuJoCo state)
-        with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=(pj, os.getpid())) as pool:
+        # forked from the pools' server: no inherited OpenGL or MuJoCo state (rugbot.workers)
+        o = pool_options(_init, pj)
+        with o["mp_context"].Pool(workers, initializer=o["initializer"], initargs=o["initargs"]) as pool:
             for r in pool.imap(_episode, range(n), chunksize=1):
                 results.append(r)
                 bar.update()

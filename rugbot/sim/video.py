@@ -25,7 +25,6 @@ entry (written atomically), and the episodes already rendered are kept.
 """
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -36,6 +35,7 @@ import pandas as pd
 from rugbot.cache import atomic_path, cache_dir, check_sealed, data_stage, seal
 from rugbot.errors import RugbotError
 from rugbot.params import Params, stable_hash
+from rugbot.workers import pool_options
 
 RENDER_VERSION = "simvideo-1"
 
@@ -141,11 +141,8 @@ def _write(cam: OverheadCamera, ep, every: int, path: Path) -> int:
 _CAM: OverheadCamera | None = None
 
 
-def _init(params_json: str, parent_pid: int | None = None):
+def _init(params_json: str):
     global _CAM
-    if parent_pid is not None:
-        from rugbot.workers import die_with_parent
-        die_with_parent(parent_pid)
     _CAM = OverheadCamera(Params.model_validate_json(params_json))
 
 
@@ -186,7 +183,8 @@ def videos(params: Params, progress: bool = True) -> pd.DataFrame:
                     _CAM.close()
                     _CAM = None      # the renderer and its model are not kept in this process
             else:
-                with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=(pj, os.getpid())) as pool:
+                o = pool_options(_init, pj)
+                with o["mp_context"].Pool(workers, initializer=o["initializer"], initargs=o["initargs"]) as pool:
                     for _ in pool.imap_unordered(_render, todo, chunksize=1):
                         bar.update()
             bar.close()
