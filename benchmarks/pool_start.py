@@ -11,7 +11,15 @@ toy frame table) and one trivial task a worker, and counts the wall and the CPU 
 workers' own CPU seconds (what each had used by its last task) and, for the fork server, the
 server's (read from ``/proc`` once the pools are done).
 
-The last line is ``RESULT pool_start <forkserver seconds a pool> s vs_spawn=<speed-up>x ...``.
+Then, as a section runs, a one-cell notebook that builds one pool of each kind is executed
+through papermill, and the seconds from the end of its cell to papermill's return are timed: the
+kernel's shutdown. ipykernel signals the children in its process group when asked to shut down
+and waits for them to go; the resource tracker and a fork server left running are signalled but
+never reaped, so the kernel waits until its manager kills it. ``rugbot.workers`` stops and reaps
+them first.
+
+The last line is ``RESULT pool_start <forkserver seconds a pool> s vs_spawn=<speed-up>x ...
+shutdown_s=<after the cell, rugbot.workers> spawn_shutdown_s=<after the cell, spawn>``.
 """
 import argparse
 import os
@@ -72,6 +80,27 @@ def setting(name: str, pools: int, workers: int, frame_table) -> tuple[float, fl
     return wall, cpu
 
 
+def kernel_shutdown(name: str, folder: Path) -> float:
+    """Seconds from the end of a one-cell notebook's cell (one pool of ``name``) to papermill's return."""
+    import nbformat
+    import papermill as pm
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "poolmod.py").write_text("import os\n\ndef pid(_):\n    return os.getpid()\n")
+    pool = ("get_context('spawn')" if name == "spawn" else "None")
+    code = ("import time\nfrom concurrent.futures import ProcessPoolExecutor\nfrom multiprocessing import get_context\n"
+            "from poolmod import pid\nfrom rugbot.workers import pool_options\n"
+            f"opts = pool_options() if {pool} is None else {{'mp_context': {pool}}}\n"
+            "with ProcessPoolExecutor(2, **opts) as ex:\n    print(sorted(set(ex.map(pid, range(4)))))\n"
+            "open('cell_done', 'w').write(repr(time.time()))\n")
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell(code)]
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, folder / f"{name}.ipynb")
+    pm.execute_notebook(str(folder / f"{name}.ipynb"), str(folder / f"{name}.out.ipynb"), kernel_name="python3",
+                        cwd=str(folder), progress_bar=False)
+    return time.time() - float((folder / "cell_done").read_text())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--pools", type=int, default=6)
@@ -83,9 +112,15 @@ def main() -> None:
     for name in ("spawn", "forkserver"):
         res[name] = setting(name, a.pools, a.workers, ft)
         print(f"{name:10s} {a.pools} pools of {a.workers}: {res[name][0]:.2f} s wall, {res[name][1]:.2f} CPU-s", flush=True)
+    import tempfile
+    with tempfile.TemporaryDirectory(prefix="rugbot-pool-start-") as d:
+        shut = {name: kernel_shutdown(name, Path(d) / name) for name in ("spawn", "forkserver")}
+    for name, t in shut.items():
+        print(f"{name:10s} a kernel's shutdown after its pool: {t:.2f} s", flush=True)
     (ws, cs), (wf, cf) = res["spawn"], res["forkserver"]
     print(f"RESULT pool_start {wf / a.pools:.2f} s vs_spawn={ws / wf:.1f}x spawn_s={ws / a.pools:.2f} "
-          f"cpu_s={cf / a.pools:.2f} spawn_cpu_s={cs / a.pools:.2f} pools={a.pools} workers={a.workers} cores={os.cpu_count()}")
+          f"cpu_s={cf / a.pools:.2f} spawn_cpu_s={cs / a.pools:.2f} shutdown_s={shut['forkserver']:.2f} "
+          f"spawn_shutdown_s={shut['spawn']:.2f} pools={a.pools} workers={a.workers} cores={os.cpu_count()}")
 
 
 if __name__ == "__main__":
