@@ -58,6 +58,7 @@ def _children() -> set[int]:
 
 
 def setting(name: str, pools: int, workers: int, frame_table) -> tuple[float, float]:
+    from rugbot.runs import _init_worker
     from rugbot.workers import pool_options
     before = _children()
     t0, cpu = time.perf_counter(), 0.0
@@ -65,7 +66,7 @@ def setting(name: str, pools: int, workers: int, frame_table) -> tuple[float, fl
         if name == "spawn":
             opts = {"mp_context": get_context("spawn"), "initializer": _spawn_init, "initargs": (frame_table, os.getpid())}
         else:
-            opts = pool_options(__import__("rugbot.runs").runs._init_worker, frame_table)
+            opts = pool_options(_init_worker, frame_table)
         with ProcessPoolExecutor(workers, **opts) as ex:
             last = {}
             for pid, t in ex.map(_task, range(workers)):
@@ -86,10 +87,9 @@ def kernel_shutdown(name: str, folder: Path) -> float:
     import papermill as pm
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "poolmod.py").write_text("import os\n\ndef pid(_):\n    return os.getpid()\n")
-    pool = ("get_context('spawn')" if name == "spawn" else "None")
-    code = ("import time\nfrom concurrent.futures import ProcessPoolExecutor\nfrom multiprocessing import get_context\n"
-            "from poolmod import pid\nfrom rugbot.workers import pool_options\n"
-            f"opts = pool_options() if {pool} is None else {{'mp_context': {pool}}}\n"
+    opts = ("from multiprocessing import get_context\nopts = {'mp_context': get_context('spawn')}\n" if name == "spawn"
+            else "from rugbot.workers import pool_options\nopts = pool_options()\n")
+    code = ("import time\nfrom concurrent.futures import ProcessPoolExecutor\nfrom poolmod import pid\n" + opts +
             "with ProcessPoolExecutor(2, **opts) as ex:\n    print(sorted(set(ex.map(pid, range(4)))))\n"
             "open('cell_done', 'w').write(repr(time.time()))\n")
     nb = nbformat.v4.new_notebook()
