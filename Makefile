@@ -48,8 +48,9 @@ quick: setup
 	@mkdir -p out/quick/executed
 	$(PAPERMILL) notebooks/00_paper.ipynb out/quick/executed/00_paper.ipynb -p profile quick
 
-# Two processes (pytest-xdist): the tests of the session's quick paper run in one, first; those that read only
-# its cache last, in whichever is free then; the rest between (tests/conftest.py).
+# Two processes (pytest-xdist), beside the session's quick paper run: the first worker starts that run in the
+# background once the tests are collected, and both lower their priority below it; the tests that read it wait
+# for it and come last (tests/conftest.py).
 # --durations=25 prints the slowest tests, so every run (CI's too) shows where the suite's time goes.
 TEST_WORKERS ?= 2
 

@@ -1,6 +1,12 @@
+import json
 import os
 import shutil
+import signal
+import subprocess
+import sys
 import tempfile
+import threading
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -21,6 +27,8 @@ headless()   # the whole session, papermill kernels included, renders headless
 SESSION_CACHE_ENV = "RUGBOT_TEST_SESSION_CACHE"   # the session's own cache
 USERS_CACHE_ENV = "RUGBOT_TEST_USERS_CACHE"       # RUGBOT_CACHE as pytest found it ("" when unset)
 QUICK_CACHE_ENV = "RUGBOT_TEST_QUICK_CACHE"       # the session's quick-profile data and runs (quick_cache)
+QUICK_RUN_ENV = "RUGBOT_TEST_QUICK_RUN"           # the session's quick paper run: out/, run.log, pid, done.json
+NICE_ENV = "RUGBOT_TEST_NICE"                     # how much lower the tests' priority is than that run's (default 10)
 
 
 def pytest_configure(config):
@@ -32,15 +40,194 @@ def pytest_configure(config):
         return                                            # an xdist worker: the controller made it
     d = tempfile.mkdtemp(prefix="rugbot-test-cache-")
     q = tempfile.mkdtemp(prefix="rugbot-test-quick-")
-    config._rugbot_session_cache = [d, q]
+    r = tempfile.mkdtemp(prefix="rugbot-test-quick-run-")
+    config._rugbot_session_cache = [d, q, r]
     os.environ[USERS_CACHE_ENV] = os.environ.get("RUGBOT_CACHE", "")
     os.environ[SESSION_CACHE_ENV] = os.environ["RUGBOT_CACHE"] = d
     os.environ[QUICK_CACHE_ENV] = q
+    os.environ[QUICK_RUN_ENV] = r
 
 
 def pytest_unconfigure(config):
+    _stop_quick_run(getattr(config, "_rugbot_quick_run", None))
     for d in getattr(config, "_rugbot_session_cache", None) or ():
         shutil.rmtree(d, ignore_errors=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# The session's quick paper run: one background process, started as soon as the tests are collected
+# ---------------------------------------------------------------------------------------------
+# It is the suite's longest chain (the whole paper at quick scale, ~4.5 min on 2 idle cores), and
+# 39 tests read what it makes. So it runs beside the tests instead of inside one of them: the first
+# xdist worker (or the only process) starts it, and every test process then lowers its own priority
+# (``lower_priority``, RUGBOT_TEST_NICE steps): the other tests use the CPU the run leaves idle, and
+# the run goes at nearly the pace it has alone. Both workers take the other tests meanwhile; those
+# that read the run wait for it (``quick_paper``), those that read only its cache wait for its
+# section 04, by when its data and every run of the grid are stored (``quick_cache``).
+QUICK_RUN_TIMEOUT_S = 3600          # the run alone takes ~5 min; a machine 10x slower still finishes
+
+
+def _quick_run_dir() -> Path:
+    return Path(os.environ[QUICK_RUN_ENV])
+
+
+def _launch_quick_run(config) -> None:
+    """The whole paper at quick scale, exactly as `make quick` runs it (the master notebook through
+    papermill, relative paths), into the session's quick cache and ``<run>/out``."""
+    from rugbot.runner import NOTEBOOKS_DIR
+
+    d = _quick_run_dir()
+    out = d / "out"
+    (out / "executed").mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, RUGBOT_CACHE=os.environ[QUICK_CACHE_ENV], RUGBOT_OUT=str(out))
+    cmd = [sys.executable, "-m", "papermill", "--log-output", "--no-progress-bar", "-k", "python3",
+           "--cwd", str(NOTEBOOKS_DIR), os.path.relpath(NOTEBOOKS_DIR / "00_paper.ipynb"),
+           os.path.relpath(out / "executed" / "00_paper.ipynb"), "-p", "profile", "quick"]
+    with open(d / "run.log", "wb") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                preexec_fn=_die_with_this_process)
+    (d / "pid").write_text(str(proc.pid))
+    config._rugbot_quick_run = proc
+
+    def finished():
+        rc = proc.wait()
+        tmp = d / "done.json.tmp"
+        tmp.write_text(json.dumps({"rc": rc}))
+        os.replace(tmp, d / "done.json")
+
+    threading.Thread(target=finished, daemon=True, name="quick-run").start()
+
+
+def _die_with_this_process() -> None:
+    """In the run's process before it starts: SIGTERM when the test process that started it dies
+    (a worker killed hard), so no run goes on writing into a session's removed folders."""
+    import ctypes
+    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)        # PR_SET_PDEATHSIG
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The run's process ends with the session. Under pytest-xdist the worker that started it may
+    finish its tests while the other still waits for the run, so it lets the run finish; alone, or
+    interrupted, it stops it."""
+    proc = getattr(session.config, "_rugbot_quick_run", None)
+    if proc is None or proc.poll() is not None:
+        return
+    if os.environ.get("PYTEST_XDIST_WORKER") and exitstatus != pytest.ExitCode.INTERRUPTED:
+        try:
+            proc.wait(QUICK_RUN_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            pass
+    _stop_quick_run(proc)
+
+
+def _stop_quick_run(proc) -> None:
+    """Stop the quick run, kernels and all, if it is still going."""
+    if proc is None or proc.poll() is not None:
+        return
+    for sig, grace in ((signal.SIGTERM, 15), (signal.SIGKILL, 5)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(grace)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def _log_tail(n: int = 25) -> str:
+    try:
+        return "\n".join((_quick_run_dir() / "run.log").read_text(errors="replace").splitlines()[-n:])
+    except OSError:
+        return "(no log)"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def wait_quick_run(section: str | None = None) -> Path:
+    """Wait for the session's quick run to finish -- or, given ``section``, to have finished that
+    section -- and return its output folder. A run that failed, or whose process is gone without a
+    result, fails the test with the log's last lines (``<run>/run.log`` holds the whole log)."""
+    d = _quick_run_dir()
+    out, done, pid_file = d / "out", d / "done.json", d / "pid"
+    t0, gone_at = time.monotonic(), None
+    while True:
+        if done.exists():
+            rc = json.loads(done.read_text())["rc"]
+            if rc != 0:
+                pytest.fail(f"the session's quick paper run failed (exit status {rc}); its log ends:\n{_log_tail()}",
+                            pytrace=False)
+            return out
+        if section is not None and (out / "MANIFEST.json").exists():
+            try:
+                m = json.loads((out / "MANIFEST.json").read_text())
+            except (OSError, ValueError):
+                m = {}
+            if m.get("notebooks", {}).get(section, {}).get("status") == "ok":
+                return out
+        waited = time.monotonic() - t0
+        if pid_file.exists():
+            if not _alive(int(pid_file.read_text())):
+                gone_at = gone_at or time.monotonic()
+                if time.monotonic() - gone_at > 10:        # its result is written the moment it ends
+                    pytest.fail(f"the session's quick paper run ended without a result; its log ends:\n{_log_tail()}",
+                                pytrace=False)
+        elif waited > 120:
+            pytest.fail("the session's quick paper run was never started (tests/conftest.py starts it once the "
+                        "tests are collected, in the first pytest-xdist worker)", pytrace=False)
+        if waited > QUICK_RUN_TIMEOUT_S:
+            pytest.fail(f"the session's quick paper run did not finish within {QUICK_RUN_TIMEOUT_S} s; its log ends:\n"
+                        f"{_log_tail()}", pytrace=False)
+        time.sleep(1)
+
+
+def pytest_collection_finish(session):
+    """Once the tests are collected: if any reads the quick run, start it (the first worker, or the
+    only process), then lower this process's priority below it."""
+    config = session.config
+    if config.option.collectonly or (config.getoption("dist", "no") != "no" and not hasattr(config, "workerinput")):
+        return                                            # listing tests, or the xdist controller (it runs none)
+    if not any({"quick_paper", "quick_cache"} & set(getattr(i, "fixturenames", ())) for i in session.items):
+        return
+    raw = os.environ.get(NICE_ENV, "10")
+    if not raw.strip().isdigit() or int(raw) > 19:
+        raise pytest.UsageError(f"{NICE_ENV}={raw!r}: expected a whole number of nice steps, 0-19 (0: the tests "
+                                f"at the quick run's priority)")
+    if os.environ.get("PYTEST_XDIST_WORKER", "gw0") == "gw0":
+        _launch_quick_run(config)
+    lower_priority(int(raw))
+
+
+def lower_priority(nice: int) -> None:
+    """This test process, and what it starts, ``nice`` steps below the quick run.
+
+    Where Linux groups processes by session for scheduling (``/proc/sys/kernel/sched_autogroup_enabled``),
+    a nice value only ranks a process within its session, and every Jupyter kernel -- each section
+    of the quick run -- starts a session of its own; so a worker's nice value alone would not yield
+    to them. A pytest-xdist worker therefore starts a session of its own too (``os.setsid``: the
+    controller keeps the terminal, and Ctrl-C) and lowers that group (``/proc/self/autogroup``); it
+    ends with the worker, so nothing outlives the suite. Without xdist only the nice value is lowered:
+    that process may be the one a terminal's Ctrl-C goes to."""
+    if nice <= 0:
+        return
+    os.nice(nice)
+    if not os.environ.get("PYTEST_XDIST_WORKER") or not os.path.exists("/proc/self/autogroup"):
+        return
+    try:
+        os.setsid()
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(nice))
+    except OSError:
+        pass                                # not a session of its own, or not ours to lower: the nice value is enough
 
 
 # Each worker's test seconds (setup + call + teardown), reported at the end of an xdist run: what
@@ -62,6 +249,13 @@ def pytest_runtest_logreport(report):
 
 
 def pytest_terminal_summary(terminalreporter):
+    m = Path(os.environ.get(QUICK_RUN_ENV, "/nonexistent")) / "out" / "MANIFEST.json"
+    try:
+        m = json.loads(m.read_text())
+        terminalreporter.write_line(f"the session's quick paper run: {m['total_seconds']} s, {m['cpu_seconds']} CPU-seconds "
+                                    f"(its MANIFEST.json)")
+    except (OSError, ValueError, KeyError):
+        pass                                              # no run this session, or it did not finish
     if not _SECONDS:
         return
     terminalreporter.write_sep("=", "test seconds by worker (setup + call + teardown)")
@@ -81,30 +275,18 @@ def tmp_out(tmp_path, monkeypatch):
 
 @pytest.fixture(scope="session")
 def quick_cache():
-    """One cache for the quick-profile data and runs, shared by every test that reads them, in
-    both pytest-xdist workers (the controller makes it; its entries are written atomically, so a
-    worker reads what the other has finished and makes only what is missing)."""
+    """The cache of the session's quick run (its data and runs), once that run has finished its
+    section 04: the data and every run of the grid are stored by then. Shared by both pytest-xdist
+    workers; entries are written atomically, so a test reads what is finished and makes what is missing."""
+    wait_quick_run("04_model_comparison")
     return Path(os.environ[QUICK_CACHE_ENV])
 
 
 @pytest.fixture(scope="session")
-def quick_paper(quick_cache, tmp_path_factory):
-    """The whole paper at quick scale, exactly as `make quick` runs it (the master notebook through
-    papermill), once per test session. Returns the output folder; section tests read from it."""
-    import papermill as pm
-
-    from rugbot.runner import NOTEBOOKS_DIR
-
-    out = tmp_path_factory.mktemp("quick-out")
-    (out / "executed").mkdir()
-    with pytest.MonkeyPatch.context() as mp:            # papermill kernels inherit the environment
-        mp.setenv("RUGBOT_CACHE", str(quick_cache))
-        mp.setenv("RUGBOT_OUT", str(out))
-        # relative paths, as `make quick` gives them (papermill records them in the notebook)
-        pm.execute_notebook(os.path.relpath(NOTEBOOKS_DIR / "00_paper.ipynb"), os.path.relpath(out / "executed" / "00_paper.ipynb"),
-                            parameters={"profile": "quick"}, kernel_name="python3", cwd=str(NOTEBOOKS_DIR),
-                            progress_bar=False)
-    return out
+def quick_paper(quick_cache):
+    """The whole paper at quick scale, exactly as `make quick` runs it, once per test session (in
+    the background: :func:`wait_quick_run`). Returns the output folder; section tests read from it."""
+    return wait_quick_run()
 
 
 @pytest.fixture(scope="session")
@@ -118,27 +300,29 @@ def problem():
     return w.subset(tr), y[tr], w.subset(te), y[te]
 
 
-QUICK_GROUP = "quick"              # the tests that read the session's quick paper run
-QUICK_CACHE_GROUP = "quick-cache"  # those that read only its cache: the data and the runs it trains
+QUICK_CACHE_GROUP = "quick-cache"  # the tests that read only the quick run's cache: one worker's, after its section 04
 
 
 def pytest_collection_modifyitems(config, items):
     """With pytest-xdist (``make test`` runs ``-n 2 --dist loadgroup --no-loadscope-reorder``):
 
-    * every test that reads the session's quick paper run goes to one worker, so that run is made
-      once, and first, so it starts at once;
-    * the tests that read only the quick cache (the browser's JupyterLab on it, the quick clips)
-      form one group, last, so the other worker takes them after its own tests, by when the quick
-      run has made the data and runs they read (they make what is still missing);
-    * the other tests are shared by both workers in between.
+    * the tests that do not read the session's quick run come first, shared by both workers while
+      that run goes on in the background;
+    * those that read only its cache (the browser's JupyterLab on it, the quick clips) form one
+      group, so its module fixtures (one JupyterLab, one Chromium) start once; they wait for the
+      run's section 04;
+    * those that read the run's outputs come last; they wait for the whole run.
 
     Without xdist the marks do nothing and the order is the one below."""
     first, middle, last = [], [], []
     for item in items:
         names = set(getattr(item, "fixturenames", ()))
-        group = QUICK_GROUP if "quick_paper" in names else QUICK_CACHE_GROUP if "quick_cache" in names else None
-        if group:
-            item.add_marker(pytest.mark.xdist_group(group))
-            item.user_properties.append(("xdist_group", group))    # the report names it (the summary above)
-        (first if group == QUICK_GROUP else last if group else middle).append(item)
+        if "quick_paper" in names:
+            last.append(item)
+        elif "quick_cache" in names:
+            item.add_marker(pytest.mark.xdist_group(QUICK_CACHE_GROUP))
+            item.user_properties.append(("xdist_group", QUICK_CACHE_GROUP))    # the report names it (the summary above)
+            middle.append(item)
+        else:
+            first.append(item)
     items[:] = first + middle + last
