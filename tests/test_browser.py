@@ -5,8 +5,10 @@ JupyterLab from the venv on 127.0.0.1 with a token, on the quick-scale cache, op
 Chromium (headless, through Playwright) and does what the README tells a person to do:
 
 * **tweak by hand**: open ``notebooks/04_model_comparison.ipynb``, type ``overrides =
-  {"windows.width": 7}`` into its parameters cell, *Run > Run All Cells*, and read Table 2 in the
-  page ("window-7") and the output folder (``out/quick-<params hash>/``, never ``figures/``);
+  {"windows.width": 7, "experiments.whole_grid_first": False}`` into its parameters cell (Table 2
+  at W = 7, and, as the notebook says, only Table 2's runs trained), *Run > Run All Cells*, and
+  read Table 2 in the page ("window-7") and the output folder (``out/quick-<params hash>/``, never
+  ``figures/``); the run store then holds Table 2's runs at W = 7 and no other section's;
 * **label by hand**: open ``notebooks/label_boundaries.ipynb`` on a copy of a quick surrogate clip,
   scrub (drag the slider, type a frame, step buttons), press sub-action buttons, save, and check the
   saved file with the loader (``rugbot.recordings.labels``). Labelling out of order (the second
@@ -55,7 +57,7 @@ from rugbot.params import REPO_ROOT
 pytestmark = pytest.mark.browser
 
 LAB_START_TIMEOUT_S = 60          # JupyterLab answers in ~3 s here; a cold disk may take longer
-RUN_ALL_TIMEOUT_S = 420           # notebook 04 at W = 7 trains its whole grid: ~45 s on 2 idle cores
+RUN_ALL_TIMEOUT_S = 420           # notebook 04 at W = 7 trains Table 2's runs: ~15 s on 2 idle cores
 REQUIRE_ENV = "RUGBOT_REQUIRE_BROWSER"
 CHROMIUM_FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
@@ -582,16 +584,17 @@ def test_a_person_labels_a_clip_and_reviews_prelabels_in_the_labelling_tool(lab,
 # tweak by hand
 # ---------------------------------------------------------------------------------------------
 NB04 = "04_model_comparison.ipynb"
-TWEAK = 'profile = "quick"\noverrides = {"windows.width": 7}'
+TWEAK = 'profile = "quick"\noverrides = {"windows.width": 7, "experiments.whole_grid_first": False}'
+TWEAKED = {"windows.width": 7, "experiments.whole_grid_first": False}
 
 
 @pytest.fixture(scope="module")
 def tweak(lab, browser):
     """Notebook 04 open, its parameters cell typed in and *Run All Cells* clicked -- then left running:
-    its grid trains (~40 s on 2 cores) while the labelling test works in another tab, and the test
+    Table 2's runs train while the labelling test works in another tab, and the test
     that checks it comes last. So the two cost about the longer one's time, not the sum."""
     from rugbot import params
-    tweaked = params.load("quick", overrides={"windows.width": 7})
+    tweaked = params.load("quick", overrides=TWEAKED)
     out = REPO_ROOT / "out" / tweaked.run_name                 # where the README says a tweaked run writes
     t = SimpleNamespace(run_name=tweaked.run_name, out=out, existed=out.exists(), figures=_sha(REPO_ROOT / "figures"),
                         t0=time.time(), page=None)
@@ -610,7 +613,8 @@ def tweak(lab, browser):
             shutil.rmtree(out, ignore_errors=True)             # a person's own folder of this tweak is left as it was
 
 
-def test_a_person_sets_w7_in_notebook_04_in_jupyterlab_and_gets_table2_at_w7_in_its_own_folder(tweak, lab, browser, shots):
+def test_a_person_sets_w7_in_notebook_04_in_jupyterlab_and_gets_table2_at_w7_in_its_own_folder(tweak, lab, browser, shots,
+                                                                                               quick_cache, monkeypatch):
     page, panel = tweak.page, tweak.panel
     assert tweak.text == TWEAK, tweak.text                   # the cell holds what was typed, nothing auto-inserted
     wait_run_all(page, panel, tweak.before, RUN_ALL_TIMEOUT_S)
@@ -630,6 +634,16 @@ def test_a_person_sets_w7_in_notebook_04_in_jupyterlab_and_gets_table2_at_w7_in_
     md = tweak.out / "table2_models.md"
     assert md.stat().st_mtime >= tweak.t0 and "LogReg (window-7)" in md.read_text()
     assert _sha(REPO_ROOT / "figures") == tweak.figures, "the tweaked run wrote into figures/"
+    # experiments.whole_grid_first off: Table 2's runs at W = 7 are in the store, and none that only
+    # another section trains at W = 7 (the W-free runs, per-frame LogReg, are the quick run's own)
+    from rugbot import data, grid, params, runs
+    monkeypatch.setenv("RUGBOT_CACHE", str(quick_cache))
+    p7, p11 = params.load("quick", overrides=TWEAKED), params.load("quick")
+    ft = data.frame_table(p7, progress=False)
+    table2 = {s.key for s in grid.section_specs(p7, ft, "table2").values()} | {runs.make_spec(p7, ft, "transformer", "synthetic_only").key}
+    others = {s.key for s in grid.all_specs(p7, ft)} - table2 - {s.key for s in grid.all_specs(p11, ft)}
+    assert all(runs.store_path(k).exists() for k in table2)
+    assert others and not [k for k in others if runs.store_path(k).exists()], "notebook 04 trained other sections' runs"
     print(f"\nnotebook 04 in the browser: opened in {tweak.opened:.1f} s, Run All Cells took {took:.1f} s "
           f"(beside the labelling test)")
     _only_loopback(browser, lab)
