@@ -10,6 +10,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+import psutil
 import pytest
 import torch
 
@@ -49,7 +50,6 @@ def pytest_configure(config):
 
 
 def pytest_unconfigure(config):
-    _stop_quick_run(getattr(config, "_rugbot_quick_run", None))
     for d in getattr(config, "_rugbot_session_cache", None) or ():
         shutil.rmtree(d, ignore_errors=True)
 
@@ -64,7 +64,7 @@ def pytest_unconfigure(config):
 # the run goes at nearly the pace it has alone. Both workers take the other tests meanwhile; those
 # that read the run wait for it (``quick_paper``), those that read only its cache wait for its
 # section 04, by when its data and every run of the grid are stored (``quick_cache``).
-QUICK_RUN_TIMEOUT_S = 3600          # the run alone takes ~5 min; a machine 10x slower still finishes
+QUICK_RUN_TIMEOUT_S = 3600          # the run alone takes ~4.5 min; a machine 10x slower still finishes
 
 
 def _quick_run_dir() -> Path:
@@ -102,11 +102,14 @@ def _die_with_this_process() -> None:
     """In the run's process before it starts: SIGTERM when the test process that started it dies
     (a worker killed hard), so no run goes on writing into a session's removed folders."""
     import ctypes
-    ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)        # PR_SET_PDEATHSIG
+
+    from rugbot.workers import PR_SET_PDEATHSIG
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def pytest_sessionfinish(session, exitstatus):
-    """The run's process ends with the session. Under pytest-xdist the worker that started it may
+    """The run's process ends with the session (this hook runs in the process that started it,
+    whatever stopped the session). Under pytest-xdist the worker that started it may
     finish its tests while the other still waits for the run, so it lets the run finish; alone, or
     interrupted, it stops it."""
     proc = getattr(session.config, "_rugbot_quick_run", None)
@@ -122,7 +125,7 @@ def pytest_sessionfinish(session, exitstatus):
 
 def _stop_quick_run(proc) -> None:
     """Stop the quick run, kernels and all, if it is still going."""
-    if proc is None or proc.poll() is not None:
+    if proc.poll() is not None:
         return
     for sig, grace in ((signal.SIGTERM, 15), (signal.SIGKILL, 5)):
         try:
@@ -141,16 +144,6 @@ def _log_tail(n: int = 25) -> str:
         return "\n".join((_quick_run_dir() / "run.log").read_text(errors="replace").splitlines()[-n:])
     except OSError:
         return "(no log)"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def wait_quick_run(section: str | None = None) -> Path:
@@ -176,7 +169,7 @@ def wait_quick_run(section: str | None = None) -> Path:
                 return out
         waited = time.monotonic() - t0
         if pid_file.exists():
-            if not _alive(int(pid_file.read_text())):
+            if not psutil.pid_exists(int(pid_file.read_text())):
                 gone_at = gone_at or time.monotonic()
                 if time.monotonic() - gone_at > 10:        # its result is written the moment it ends
                     pytest.fail(f"the session's quick paper run ended without a result; its log ends:\n{_log_tail()}",

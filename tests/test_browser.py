@@ -34,6 +34,7 @@ its last log lines.
 """
 from __future__ import annotations
 
+import ast
 import contextlib
 import hashlib
 import json
@@ -585,7 +586,7 @@ def test_a_person_labels_a_clip_and_reviews_prelabels_in_the_labelling_tool(lab,
 # ---------------------------------------------------------------------------------------------
 NB04 = "04_model_comparison.ipynb"
 TWEAK = 'profile = "quick"\noverrides = {"windows.width": 7, "experiments.whole_grid_first": False}'
-TWEAKED = {"windows.width": 7, "experiments.whole_grid_first": False}
+TWEAKED = ast.literal_eval(TWEAK.split("overrides = ", 1)[1])     # what the typed cell means
 
 
 @pytest.fixture(scope="module")
