@@ -20,6 +20,7 @@ cores when ``workers`` is 1.
 from __future__ import annotations
 
 import hashlib
+import importlib.metadata
 import json
 import platform
 import time
@@ -39,7 +40,6 @@ from rugbot.cache import atomic_path, cache_dir, quarantine
 from rugbot.features import FEATURE_NAMES, FRAME_COLUMNS, FrameTableError, ablation_mask, validate_frame_table
 from rugbot.params import MODELS, REGIMES, Params, stable_hash
 from rugbot.taxonomy import N_CLASSES, NAMES
-from rugbot.train import torch_threads
 from rugbot.windows import from_frame_table
 from rugbot.workers import pool_options
 
@@ -217,10 +217,11 @@ class RunResult:
 
 
 def _versions() -> dict:
-    import sklearn
+    """The versions a stored run records; scikit-learn's from its installed metadata (the same
+    string as ``sklearn.__version__``), so a network's run does not import it for the string."""
     import torch
     return {"python": platform.python_version(), "numpy": np.__version__, "pandas": pd.__version__,
-            "torch": torch.__version__, "scikit-learn": sklearn.__version__}
+            "torch": torch.__version__, "scikit-learn": importlib.metadata.version("scikit-learn")}
 
 
 def store_path(key: str) -> Path:
@@ -333,6 +334,7 @@ def run(spec: RunSpec, frame_table: pd.DataFrame, progress: bool = True, threads
     if cached is not None:
         return cached
     (xtr, ytr, _), (xva, yva, _), (xte, yte, cte) = datasets(spec, frame_table, name)
+    from rugbot.train import torch_threads   # here: reading stored runs needs no torch
     t0 = time.perf_counter()
     with torch_threads(threads if spec.model in models.NEURAL else 0):
         m = models.build(spec.model, spec.hyper, spec.train, seed=spec.seed, progress=progress)

@@ -4,7 +4,7 @@ Every pool of this package (the sim episodes, the surrogate clips, the training 
 grouped folds, the closed-loop episodes) is built from :func:`pool_options`:
 
 * **forkserver, torch imported once.** Workers are forked from a server process that has
-  imported :data:`PRELOAD` (torch, pandas and the training code) and nothing else: no OpenGL,
+  imported :data:`PRELOAD` (torch, pandas, scikit-learn and the training code) and nothing else: no OpenGL,
   MuJoCo or kernel state, so each worker starts as clean as a spawned interpreter, without
   paying for a fresh ``import torch`` (``benchmarks/pool_start.py`` measures the difference).
   The server is started once per process, by its first pool, and keeps the modules of that
@@ -30,9 +30,14 @@ import threading
 import time
 
 PR_SET_PDEATHSIG = 1
-#: what the fork server imports before it forks any worker: what every training worker needs first
-#: (torch's optimizers import ``torch._dynamo`` when the first one is built: ~0.8 s of CPU a worker)
-PRELOAD = ("rugbot.runs", "torch._dynamo")
+#: what the fork server imports before it forks any worker: what the workers need first. The networks'
+#: modules (``rugbot.runs`` imports them only when it builds one); ``torch._dynamo``, which torch's
+#: optimizers import when the first one is built (~0.8 s of CPU a worker); scikit-learn's LogReg and
+#: boosted trees and scipy's splines (the surrogate's motion): ~1.2 s once in the server, against
+#: ~2 s in each worker that fits a LogReg, scores folds or renders a clip
+PRELOAD = ("rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
+           "rugbot.models.transformer", "torch._dynamo", "sklearn.linear_model", "sklearn.pipeline",
+           "sklearn.preprocessing", "sklearn.ensemble", "sklearn.model_selection", "scipy.interpolate")
 
 
 _STOP_AT_EXIT = []
@@ -57,7 +62,7 @@ def stop_helpers() -> None:
     passes their CPU seconds to this process's children, where a paper run's ``cpu_seconds`` (the
     MANIFEST, each section's "cores busy") counts them. Left alone, a kernel's helpers are
     signalled by ipykernel at shutdown and never reaped, so the kernel waits out its children
-    until its manager kills it (about 2.5 s a section), its exit handlers never run, and the
+    until its manager kills it (about 2.6 s a section), its exit handlers never run, and the
     workers' seconds are lost."""
     stop_server()
     try:

@@ -8,19 +8,19 @@ depends on, and :func:`rugbot.engine.config.resolve` the training values a netwo
 """
 from __future__ import annotations
 
-from rugbot.models.conv1d import Conv1DClassifier, Conv1DNet
-from rugbot.models.logreg import LogRegClassifier
-from rugbot.models.lstm import LSTMClassifier, LSTMNet
-from rugbot.models.transformer import TransformerClassifier, TransformerNet
+import importlib
+
 from rugbot.engine.config import EngineConfig
 from rugbot.params import MODELS, NEURAL_MODELS
 
+#: each model: its module in this package, its class, and the arguments that make it that model.
+#: The module is imported when a model is built, so reading stored runs does not import torch.
 REGISTRY = {
-    "logreg_frame": lambda h, **kw: LogRegClassifier(window=False, **h, **kw),
-    "logreg_window": lambda h, **kw: LogRegClassifier(window=True, **h, **kw),
-    "lstm": lambda h, **kw: LSTMClassifier(**h, **kw),
-    "conv1d": lambda h, **kw: Conv1DClassifier(**h, **kw),
-    "transformer": lambda h, **kw: TransformerClassifier(**h, **kw),
+    "logreg_frame": ("logreg", "LogRegClassifier", {"window": False}),
+    "logreg_window": ("logreg", "LogRegClassifier", {"window": True}),
+    "lstm": ("lstm", "LSTMClassifier", {}),
+    "conv1d": ("conv1d", "Conv1DClassifier", {}),
+    "transformer": ("transformer", "TransformerClassifier", {}),
 }
 assert tuple(REGISTRY) == MODELS
 
@@ -38,7 +38,7 @@ def hyper_params(name: str, params) -> dict:
     """The model's own hyper-parameters from ``params.models`` (JSON-friendly)."""
     m = params.models
     if name.startswith("logreg"):   # threads: absent unless set, so every other run keeps the key it had
-        return m.logreg.model_dump(mode="json", exclude={"threads"} if m.logreg.threads is None else None)
+        return m.logreg.model_dump(mode="json", exclude_none=True)
     if name == "lstm":
         return m.lstm.model_dump(mode="json")
     if name == "conv1d":
@@ -53,8 +53,11 @@ def build(name: str, hyper: dict, train: EngineConfig | None = None, seed: int =
     """The model ``name`` with its hyper-parameters and, for a network, its resolved engine config."""
     if name not in REGISTRY:
         raise KeyError(f"unknown model {name!r} (allowed: {', '.join(MODELS)})")
+    module, cls, fixed = REGISTRY[name]
+    kw = {}
     if name in NEURAL:
         if train is None:
             raise ValueError(f"{name}: a network needs its engine config (rugbot.engine.config.resolve)")
-        return REGISTRY[name](dict(hyper), train=train, seed=seed, progress=progress)
-    return REGISTRY[name](dict(hyper), seed=seed, progress=progress)
+        kw["train"] = train
+    model = getattr(importlib.import_module(f"rugbot.models.{module}"), cls)
+    return model(**fixed, **dict(hyper), **kw, seed=seed, progress=progress)
