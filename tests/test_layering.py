@@ -31,11 +31,20 @@ def _presentation(names) -> list[str]:
     return sorted(n for n in names if any(n == p or n.startswith(p + ".") for p in PRESENTATION))
 
 
+def _loaded(code: str) -> set[str]:
+    """Every module a fresh interpreter has loaded after running ``code``."""
+    return set(subprocess.run([sys.executable, "-c", f"{code}\nimport sys; print(' '.join(sys.modules))"],
+                              capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout.split())
+
+
+def _packages(modules: set[str]) -> set[str]:
+    return {m.split(".")[0] for m in modules}
+
+
 def test_the_run_store_imports_no_presentation():
     """``rugbot.runs`` only stores: the paper's numbers (``rugbot.paper``) and every table live above it."""
     assert not _presentation(imported(RUNS)), f"rugbot/runs.py imports {_presentation(imported(RUNS))}"
-    loaded = subprocess.run([sys.executable, "-c", "import sys, rugbot.runs; print(' '.join(sys.modules))"],
-                            capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout.split()
+    loaded = _loaded("import rugbot.runs")
     assert not _presentation(loaded), f"importing rugbot.runs loads {_presentation(loaded)}"
 
 
@@ -77,24 +86,19 @@ def test_the_training_options_are_resolved_in_one_place():
         assert not [r for r in resolvers if r in text], f"{p.relative_to(REPO_ROOT)} resolves a training option itself"
 
 
-def _loaded(code: str) -> set[str]:
-    """The top-level packages a fresh interpreter has loaded after ``code``."""
-    out = subprocess.run([sys.executable, "-c", f"{code}\nimport sys; print(' '.join(sys.modules))"],
-                         capture_output=True, text=True, check=True, cwd=REPO_ROOT).stdout.split()
-    return {m.split(".")[0] for m in out}
 
 
 def test_reading_stored_runs_imports_no_torch():
     """A section that only reads the run store (notebook 08, the report) need not pay for torch:
     ``rugbot.models`` imports a model's module when the model is built."""
-    loaded = _loaded("import rugbot.grid, rugbot.runs, rugbot.models")
+    loaded = _packages(_loaded("import rugbot.grid, rugbot.runs, rugbot.models"))
     assert "torch" not in loaded and "sklearn" not in loaded, sorted(loaded & {"torch", "sklearn"})
 
 
 def test_the_fork_servers_preload_holds_no_opengl_mujoco_or_kernel_state():
     """What every pool's server imports before forking (``rugbot.workers.PRELOAD``): the training
     code, and nothing a worker must not inherit (a GL or MuJoCo context, a kernel's sockets)."""
-    loaded = _loaded("import importlib\nfrom rugbot.workers import PRELOAD\nfor m in PRELOAD: importlib.import_module(m)")
+    loaded = _packages(_loaded("import importlib\nfrom rugbot.workers import PRELOAD\nfor m in PRELOAD: importlib.import_module(m)"))
     assert {"torch", "sklearn", "scipy"} <= loaded
     bad = loaded & {"mujoco", "OpenGL", "cv2", "matplotlib", "IPython", "ipykernel", "zmq"}
     assert not bad, f"the fork server's preload loads {sorted(bad)}"
