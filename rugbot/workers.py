@@ -34,7 +34,8 @@ PR_SET_PDEATHSIG = 1
 #: modules (``rugbot.runs`` imports them only when it builds one); ``torch._dynamo``, which torch's
 #: optimizers import when the first one is built (~0.8 s of CPU a worker); scikit-learn's LogReg and
 #: boosted trees and scipy's splines (the surrogate's motion): ~1.2 s once in the server, against
-#: ~2 s in each worker that fits a LogReg, scores folds or renders a clip
+#: ~2 s in each worker that fits a LogReg, scores folds or renders a clip (one-off readings on the
+#: AVX-512 AMD host; docs/performance.md, "Fewer imports in the quick run")
 PRELOAD = ("rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
            "rugbot.models.transformer", "torch._dynamo", "sklearn.linear_model", "sklearn.pipeline",
            "sklearn.preprocessing", "sklearn.ensemble", "sklearn.model_selection", "scipy.interpolate")

@@ -95,6 +95,20 @@ def test_reading_stored_runs_imports_no_torch():
     assert "torch" not in loaded and "sklearn" not in loaded, sorted(loaded & {"torch", "sklearn"})
 
 
+@pytest.mark.skipif(__import__("rugbot.engine.config", fromlist=["x"]).torch_gpu_build(),
+                    reason="this torch is built for a GPU: whether it sees one is torch's to say")
+def test_a_neural_runs_spec_imports_no_torch_where_torch_has_no_gpu_build():
+    """Each stored run is found by its spec, and a network's spec resolves the device (``auto``) and
+    reads this machine's cached kernel choice by a key naming torch's version: none of that imports
+    torch where the installed build cannot see a GPU (the lock's ``+cpu`` wheel)."""
+    loaded = _packages(_loaded(
+        "from rugbot import params, runs, toy\nfrom rugbot.engine import calibration\n"
+        "p = params.load('quick')\nft = toy.frame_table(n_sim=1, n_real=(1, 1, 1), frames=30, seed=0)\n"
+        "for m in ('transformer', 'lstm', 'conv1d'): runs.make_spec(p, ft, m).key\n"
+        "calibration.cache_key('attention', 'fp32', calibration.Shapes.of(p.train, p.models, 11, 'torch'), ('sdpa', 'matmul'))"))
+    assert "torch" not in loaded
+
+
 def test_the_fork_servers_preload_holds_no_opengl_mujoco_or_kernel_state():
     """What every pool's server imports before forking (``rugbot.workers.PRELOAD``): the training
     code, and nothing a worker must not inherit (a GL or MuJoCo context, a kernel's sockets)."""

@@ -113,12 +113,14 @@ def _cpu() -> tuple[str, str]:
 
 
 def cache_key(option: str, precision: str, shapes: Shapes, cands: tuple[str, ...]) -> dict:
-    """Everything ``option``'s choice depends on; its hash names the cache file."""
-    import torch
+    """Everything ``option``'s choice depends on; its hash names the cache file. torch's version is
+    its installed distribution's (the string ``torch.__version__`` gives), so reading a cached choice
+    does not import torch."""
+    from importlib.metadata import version
     model, flags = _cpu()
     return {"version": VERSION, "option": option, "candidates": list(cands), "precision": precision,
             "shapes": shapes.of_option(option), "threads": 1, "cpu_model": model, "cpu_flags": flags,
-            "machine": platform.machine(), "torch": torch.__version__,
+            "machine": platform.machine(), "torch": version("torch"),
             "native": native.build_key() if "fused" in cands else None}
 
 

@@ -15,9 +15,13 @@ path), a field here and its line in :func:`resolve`, and the engine code that re
 """
 from __future__ import annotations
 
+import ast
+import importlib.util
+import sys
 import warnings
 from dataclasses import dataclass, fields
 from functools import lru_cache
+from pathlib import Path
 
 from rugbot import native
 from rugbot.params import DEVICES, NEURAL_MODELS, WEIGHTS, ModelParams, TrainParams
@@ -117,12 +121,46 @@ def cpu_has_bf16() -> bool:
     return " avx512_bf16" in flags or " amx_bf16" in flags
 
 
-def resolve_device(device: str, cuda_available: bool | None = None) -> str:
-    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; ``cuda`` without one is refused."""
+def torch_sees_gpu() -> bool:
+    """``torch.cuda.is_available()``, without importing torch where the installed build has no GPU
+    backend (:func:`torch_gpu_build`): there it is False, and a kernel that only makes the specs of
+    stored runs (notebook 08, the report) need not pay torch's import for it."""
+    if "torch" not in sys.modules and not torch_gpu_build():
+        return False
     import torch
+    return torch.cuda.is_available()
+
+
+@lru_cache(maxsize=1)
+def torch_gpu_build(version_file: str | None = None) -> bool:
+    """Whether the installed torch was built with CUDA or ROCm: ``cuda`` or ``hip`` set in its
+    ``torch/version.py`` (``torch.version``), read without importing torch. Without either,
+    ``torch.cuda.is_available()`` is False on every machine (a ``+cpu`` wheel, as the lock's).
+    True when the file cannot be read or names neither, so torch itself is asked."""
+    try:
+        if version_file is None:
+            version_file = Path(importlib.util.find_spec("torch").submodule_search_locations[0]) / "version.py"
+        tree = ast.parse(Path(version_file).read_text())
+    except (AttributeError, ImportError, IndexError, OSError, SyntaxError, TypeError, ValueError):
+        return True
+    found = {}
+    for node in tree.body:
+        targets = node.targets if isinstance(node, ast.Assign) else [node.target] if isinstance(node, ast.AnnAssign) else []
+        for t in targets:
+            if isinstance(t, ast.Name) and t.id in ("cuda", "hip") and node.value is not None:
+                try:
+                    found[t.id] = ast.literal_eval(node.value)
+                except ValueError:
+                    found[t.id] = "unknown"
+    return set(found) != {"cuda", "hip"} or any(v is not None for v in found.values())
+
+
+def resolve_device(device: str, cuda_available: bool | None = None) -> str:
+    """``auto`` -> ``cuda`` when torch sees a GPU (:func:`torch_sees_gpu`), else ``cpu``; ``cuda``
+    without one is refused."""
     if device not in DEVICES:
         raise ValueError(f"train.device: {device!r} is not one of {', '.join(DEVICES)}")
-    have = torch.cuda.is_available() if cuda_available is None else cuda_available
+    have = torch_sees_gpu() if cuda_available is None else cuda_available
     if device == "cuda" and not have:
         raise ValueError("train.device: cuda, but torch sees no CUDA device (use auto or cpu)")
     return ("cuda" if have else "cpu") if device == "auto" else device
