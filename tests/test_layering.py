@@ -5,6 +5,7 @@ import sys
 
 import pytest
 
+from rugbot.engine.config import torch_gpu_build
 from rugbot.params import REPO_ROOT
 
 PRESENTATION = ("rugbot.paper", "rugbot.tables", "rugbot.report", "rugbot.reproduction")
@@ -86,8 +87,6 @@ def test_the_training_options_are_resolved_in_one_place():
         assert not [r for r in resolvers if r in text], f"{p.relative_to(REPO_ROOT)} resolves a training option itself"
 
 
-
-
 def test_reading_stored_runs_imports_no_torch():
     """A section that only reads the run store (notebook 08, the report) need not pay for torch:
     ``rugbot.models`` imports a model's module when the model is built."""
@@ -95,7 +94,7 @@ def test_reading_stored_runs_imports_no_torch():
     assert "torch" not in loaded and "sklearn" not in loaded, sorted(loaded & {"torch", "sklearn"})
 
 
-@pytest.mark.skipif(__import__("rugbot.engine.config", fromlist=["x"]).torch_gpu_build(),
+@pytest.mark.skipif(torch_gpu_build(),
                     reason="this torch is built for a GPU: whether it sees one is torch's to say")
 def test_a_neural_runs_spec_imports_no_torch_where_torch_has_no_gpu_build():
     """Each stored run is found by its spec, and a network's spec resolves the device (``auto``) and
