@@ -14,6 +14,9 @@ recordings:                 # §3.2
   n_clips: 6
   split: {train: 3, val: 1, test: 2}
   frames_per_clip: 240      # surrogate: whole knots that fit; 240 gives two, so real clips hold ADVANCE too
+  surrogate:
+    blur_samples: 1         # quick: one render a frame, a third of the renders (the blur is tested on its own:
+                            # tests/test_recordings.py::test_a_blurred_frame_is_the_mean_of_its_exposures_renders)
 
 models:
   logreg: {threads: 1}      # one BLAS thread a fit, in each of the pool's workers: 6x faster at paper scale (benchmarks/logreg_threads.py); the paper profile keeps null, as its committed runs

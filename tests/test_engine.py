@@ -448,9 +448,10 @@ def test_device_selection():
 
 
 def test_whether_torch_sees_a_gpu_is_read_from_its_build_without_importing_it(tmp_path):
-    """``torch_gpu_build`` reads ``torch/version.py``: the installed build's answer is torch's own,
-    a file naming CUDA or ROCm is a GPU build, and one it cannot read leaves the question to torch."""
-    from rugbot.engine.config import torch_gpu_build, torch_sees_gpu
+    """``torch_gpu_build`` reads the installed ``torch/version.py`` and gives torch's own answer;
+    ``gpu_build_in`` calls a file naming CUDA or ROCm a GPU build, and one it cannot read leaves the
+    question to torch."""
+    from rugbot.engine.config import gpu_build_in, torch_gpu_build, torch_sees_gpu
 
     assert torch_gpu_build() == (torch.version.cuda is not None or torch.version.hip is not None)
     assert torch_sees_gpu() == torch.cuda.is_available()
@@ -458,12 +459,12 @@ def test_whether_torch_sees_a_gpu_is_read_from_its_build_without_importing_it(tm
     for cuda, hip, gpu in (("None", "None", False), ("'12.1'", "None", True), ("None", "'6.2'", True)):
         f = tmp_path / f"version_{gpu}_{len(cuda)}.py"
         f.write_text(f"{head}cuda: Optional[str] = {cuda}\nhip: Optional[str] = {hip}\n")
-        assert torch_gpu_build.__wrapped__(str(f)) is gpu, (cuda, hip)
+        assert gpu_build_in(str(f)) is gpu, (cuda, hip)
     (tmp_path / "no_hip.py").write_text(f"{head}cuda = None\n")
     (tmp_path / "computed.py").write_text(f"{head}cuda = None\nhip = get_hip()\n")
     (tmp_path / "broken.py").write_text("cuda = (\n")
     for name in ("no_hip.py", "computed.py", "broken.py", "missing.py"):
-        assert torch_gpu_build.__wrapped__(str(tmp_path / name)) is True, name
+        assert gpu_build_in(str(tmp_path / name)) is True, name
 
 
 def test_on_cuda_the_cpu_tricks_are_left_out():

@@ -229,6 +229,48 @@ def test_the_composited_frame_is_bitwise_the_whole_render():
     assert 0 < np.median(boxes) < P.recordings.width * P.recordings.height   # the moving pass reads back part of the frame
 
 
+def _decoded(path) -> np.ndarray:
+    cap = cv2.VideoCapture(str(path))
+    out = []
+    while True:
+        ok, f = cap.read()
+        if not ok:
+            break
+        out.append(f.astype(np.float32))
+    cap.release()
+    return np.array(out)
+
+
+def test_a_blurred_frame_is_the_mean_of_its_exposures_renders(tmp_path):
+    """Motion blur (``recordings.surrogate.blur_samples``; the paper profile's 3, the quick one's 1):
+    a frame of the 20 fps clip is the mean of the three renders over its exposure, which a 60 fps
+    clip of the same performance without blur shows one a frame. Its true tip is the middle
+    render's. Checked where the hook moves fastest, around the tip, against the codec's error."""
+    small = {"recordings.width": 160, "recordings.height": 120}       # a small frame: the renders are what is checked
+    pa = params.load("quick", overrides={**small, "recordings.surrogate.blur_samples": 3, "recordings.frames_per_clip": 100})
+    pb = params.load("quick", overrides={**small, "recordings.surrogate.blur_samples": 1, "recordings.fps": 60,
+                                         "recordings.frames_per_clip": 300})    # the same seconds: the same knot
+    a, b = (surrogate.render_clip({"params": p.model_dump(mode="json"), "name": name, "dir": str(tmp_path), "seed": 4})
+            for p, name in ((pa, "blurred"), (pb, "fast")))
+    n = a["frames"]
+    assert abs(b["frames"] - 3 * n) <= 2
+    ua = pd.read_csv(a["truth"])[["tip_u", "tip_v"]].to_numpy()
+    ub = pd.read_csv(b["truth"])[["tip_u", "tip_v"]].to_numpy()
+    assert np.array_equal(ua[:n - 1], ub[1:3 * (n - 1):3])           # the true tip: the exposure's middle render
+    A, B = _decoded(a["video"]), _decoded(b["video"])
+    assert len(A) == n and len(B) == b["frames"]
+    moved = np.linalg.norm(ub[2:3 * (n - 1):3] - ub[0:3 * (n - 1):3], axis=1)  # px the tip moves within a frame's exposure
+    fast = np.flatnonzero(moved > 2.0)
+    assert len(fast) >= 10, moved.max()
+    to_mean, to_middle = [], []
+    for k in fast:
+        u, v = ub[3 * k + 1].round().astype(int)
+        box = (slice(max(v - 12, 0), v + 12), slice(max(u - 12, 0), u + 12))
+        to_mean.append(np.abs(A[k][box] - B[3 * k:3 * k + 3].mean(axis=0)[box]).mean())
+        to_middle.append(np.abs(A[k][box] - B[3 * k + 1][box]).mean())
+    assert np.median(to_mean) < 0.6 * np.median(to_middle), (np.median(to_mean), np.median(to_middle))
+
+
 def test_annotator_jitter_moves_boundaries_by_a_few_frames_and_keeps_rows_tiling_the_clip():
     lab = np.repeat([0, 1, 2, 3, 4, 6], [20, 30, 25, 15, 12, 18])
     rows = surrogate.annotate(lab, np.random.default_rng(1), jitter=3)

@@ -132,16 +132,22 @@ def torch_sees_gpu() -> bool:
 
 
 @lru_cache(maxsize=1)
-def torch_gpu_build(version_file: str | None = None) -> bool:
-    """Whether the installed torch was built with CUDA or ROCm: ``cuda`` or ``hip`` set in its
-    ``torch/version.py`` (``torch.version``), read without importing torch. Without either,
-    ``torch.cuda.is_available()`` is False on every machine (a ``+cpu`` wheel, as the lock's).
-    True when the file cannot be read or names neither, so torch itself is asked."""
+def torch_gpu_build() -> bool:
+    """Whether the installed torch was built with CUDA or ROCm (:func:`gpu_build_in` of its
+    ``torch/version.py``), found without importing torch; read once a process. Without either,
+    ``torch.cuda.is_available()`` is False on every machine (a ``+cpu`` wheel, as the lock's)."""
     try:
-        if version_file is None:
-            version_file = Path(importlib.util.find_spec("torch").submodule_search_locations[0]) / "version.py"
+        return gpu_build_in(Path(importlib.util.find_spec("torch").submodule_search_locations[0]) / "version.py")
+    except (AttributeError, ImportError, IndexError, TypeError, ValueError):
+        return True
+
+
+def gpu_build_in(version_file: str | Path) -> bool:
+    """Whether a torch ``version.py`` names a GPU backend: ``cuda`` or ``hip`` set to something
+    other than None. True when the file cannot be read or does not set both, so torch itself is asked."""
+    try:
         tree = ast.parse(Path(version_file).read_text())
-    except (AttributeError, ImportError, IndexError, OSError, SyntaxError, TypeError, ValueError):
+    except (OSError, SyntaxError, ValueError):
         return True
     found = {}
     for node in tree.body:
