@@ -13,6 +13,7 @@ from rugbot.labelling import LabelSession
 from rugbot.recordings import surrogate
 from rugbot.recordings.labels import LabelError, frame_labels, read_boundaries, write_boundaries
 from rugbot.taxonomy import SubAction, is_allowed
+from rugbot.tracking import read_frames
 from rugbot.warp import Warp
 
 P = params.load("quick")
@@ -229,18 +230,6 @@ def test_the_composited_frame_is_bitwise_the_whole_render():
     assert 0 < np.median(boxes) < P.recordings.width * P.recordings.height   # the moving pass reads back part of the frame
 
 
-def _decoded(path) -> np.ndarray:
-    cap = cv2.VideoCapture(str(path))
-    out = []
-    while True:
-        ok, f = cap.read()
-        if not ok:
-            break
-        out.append(f.astype(np.float32))
-    cap.release()
-    return np.array(out)
-
-
 def test_a_blurred_frame_is_the_mean_of_its_exposures_renders(tmp_path):
     """Motion blur (``recordings.surrogate.blur_samples``; the paper profile's 3, the quick one's 1):
     a frame of the 20 fps clip is the mean of the three renders over its exposure, which a 60 fps
@@ -257,7 +246,7 @@ def test_a_blurred_frame_is_the_mean_of_its_exposures_renders(tmp_path):
     ua = pd.read_csv(a["truth"])[["tip_u", "tip_v"]].to_numpy()
     ub = pd.read_csv(b["truth"])[["tip_u", "tip_v"]].to_numpy()
     assert np.array_equal(ua[:n - 1], ub[1:3 * (n - 1):3])           # the true tip: the exposure's middle render
-    A, B = _decoded(a["video"]), _decoded(b["video"])
+    A, B = (np.array(list(read_frames(c["video"])), np.float32) for c in (a, b))
     assert len(A) == n and len(B) == b["frames"]
     moved = np.linalg.norm(ub[2:3 * (n - 1):3] - ub[0:3 * (n - 1):3], axis=1)  # px the tip moves within a frame's exposure
     fast = np.flatnonzero(moved > 2.0)
