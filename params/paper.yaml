@@ -140,6 +140,12 @@ vision:                     # §2.5
   balanced: true             # class-balanced heads, as the kinematic models (§2.1)
   hog_size: [128, 96]        # offline appearance baseline: HOG on 128x96 grey frames
 
+domain:                     # notebook 06's domain classifier: sim windows against real ones (rugbot/domain.py); sizes bound its time
+  folds: 5                  # folds grouped by recording (episode or clip)
+  max_iter: 200             # boosting iterations of each tree ensemble
+  bootstrap: 200            # recording resamples for the AUC's 95% interval
+  frames_per_domain: 20000  # windows of each domain, at most
+
 beyond:                     # notebook 09, beyond the paper (§5.3, §5.4 limitations 1-2); reasons in rugbot/params/
   overlaps: [0.10, 0.25, 0.50]   # F1@{10,25,50}, as MS-TCN reports
   min_duration_quantile: 0.05    # FSM decoding: minimum duration = 5th percentile of training segment lengths

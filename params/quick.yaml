@@ -38,6 +38,11 @@ vision:                     # §2.5
   fusion_frames: 214        # 3750/3500 of probe_frames
   smolvlm_frames: 4         # paper: a 64-frame smoke test
 
+domain:                     # quick: the sizes of notebook 10's quick diagnostics (sensitivity, below)
+  folds: 3
+  max_iter: 25
+  bootstrap: 50
+
 beyond:
   second_demonstrator:
     n_clips: 2

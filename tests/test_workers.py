@@ -12,7 +12,7 @@ import pytest
 CHILD = textwrap.dedent("""
     import os, sys, time
     from concurrent.futures import ProcessPoolExecutor
-    from rugbot import runs, toy, workers
+    from rugbot import workers
 
     def pid_then_sleep(_):
         time.sleep(0.2)
@@ -32,6 +32,7 @@ CHILD = textwrap.dedent("""
     if __name__ == "__main__":
         kind = sys.argv[1]
         if kind == "runs":            # the training pool, as run_many builds it
+            from rugbot import runs, toy
             opts = workers.pool_options(runs._init_worker, toy.frame_table(n_sim=1, n_real=(1, 1, 1), frames=30, seed=0))
         else:                         # the surrogate-clip pool's
             opts = workers.pool_options()

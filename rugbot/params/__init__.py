@@ -22,8 +22,8 @@ from typing import Any
 
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from rugbot.params.analysis import (BeyondParams, ClosedLoopParams, DataVolumeParams, FaultRates, SecondAnnotatorParams,
-                                    SecondDemonstratorParams, SensitivityParams, VariantParams, VisionParams)
+from rugbot.params.analysis import (BeyondParams, ClosedLoopParams, DataVolumeParams, DomainParams, FaultRates,
+                                    SecondAnnotatorParams, SecondDemonstratorParams, SensitivityParams, VariantParams, VisionParams)
 from rugbot.params.base import PARAMS_DIR, PROFILES, REPO_ROOT, ParamsError, _Section, stable_hash
 from rugbot.params.data import (ARUCO_DICTIONARIES, AssumptionParams, RecordingsParams, SimDurations, SimParams, SplitParams,
                                 SurrogateParams, TrackingParams, WarpParams)
@@ -39,7 +39,7 @@ __all__ = ["ARUCO_DICTIONARIES", "ATTENTIONS", "AssumptionParams", "Attention", 
            "DropoutMasks", "ExperimentParams", "FUSED_MAX_FRAMES", "FUSED_MAX_HEAD_DIM", "LSTMParams", "LSTM_KERNELS",
            "LogRegParams", "LstmKernel", "MODELS", "ModelParams", "NEURAL_MODELS", "PARAMS_DIR", "PROFILES", "Params",
            "ParamsError", "Precision", "REGIMES", "REPO_ROOT", "RecordingsParams", "SPEED_OPTIONS", "SecondAnnotatorParams",
-           "SecondDemonstratorParams", "SensitivityParams", "ClosedLoopParams", "DataVolumeParams", "FaultRates", "SimDurations", "SimParams", "SplitParams", "SurrogateParams",
+           "SecondDemonstratorParams", "SensitivityParams", "ClosedLoopParams", "DataVolumeParams", "DomainParams", "FaultRates", "SimDurations", "SimParams", "SplitParams", "SurrogateParams",
            "TrackingParams", "TrainParams", "TransformerParams", "VariantParams", "VisionParams", "WEIGHTS", "WarpParams", "Weights",
            "WindowParams", "apply_overrides", "faithful_train", "load", "stable_hash"]
 
@@ -57,6 +57,7 @@ class Params(_Section):
     models: ModelParams = ModelParams()
     experiments: ExperimentParams = ExperimentParams()
     vision: VisionParams = VisionParams()
+    domain: DomainParams = DomainParams()
     beyond: BeyondParams = BeyondParams()
     sensitivity: SensitivityParams = SensitivityParams()
     closed_loop: ClosedLoopParams = ClosedLoopParams()

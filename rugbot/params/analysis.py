@@ -1,5 +1,5 @@
 """The analysis sections beside the models: the vision baselines (§2.5), notebook 09's beyond-the-paper
-measures and notebook 10's diagnostics of why ours differs."""
+measures, notebook 06's domain classifier and notebook 10's diagnostics of why ours differs."""
 from __future__ import annotations
 
 from typing import Literal
@@ -79,6 +79,17 @@ class SecondDemonstratorParams(_Section):
     redo_loop_prob: float = Field(0.12, ge=0, le=1, description="chance a loop misses its thread and is tied again (first: 0.06)")
     handed: Literal["right", "left"] = Field("left", description="the hand that holds the hook: left mirrors the "
                                                                  "direction of the handle (the path of the tip is the knot's)")
+
+
+class DomainParams(_Section):
+    """Notebook 06, the sim-to-real gap: the sizes of its domain classifier (rugbot.domain), gradient-
+    boosted trees that tell sim windows from real ones, cross-validated with folds grouped by
+    recording. Sizes bound the notebook's time, not what it measures."""
+
+    folds: int = Field(5, ge=2, le=20, description="folds, grouped by recording (episode or clip)")
+    max_iter: int = Field(200, ge=10, le=5000, description="boosting iterations of each tree ensemble")
+    bootstrap: int = Field(200, ge=0, le=10_000, description="recording resamples for the AUC's 95% interval")
+    frames_per_domain: int = Field(20_000, ge=100, le=1_000_000, description="windows of each domain drawn, at most")
 
 
 class BeyondParams(_Section):
