@@ -73,3 +73,18 @@ def test_gap_table_and_durations():
     mixed = ft.assign(source=np.where(ft["episode"].str.endswith("0"), "recorded", "surrogate"))
     assert domain.real_label(mixed) == "real"
     assert domain.real_label(ft.assign(source=np.where(ft["domain"] == "real", "recorded", "sim"))) == "real (recorded)"
+
+
+def test_the_paper_profile_sizes_the_domain_classifier_as_its_committed_outputs_were_made():
+    """Notebook 06 passes ``params.domain`` to the classifier; the paper profile's sizes are the ones
+    its outputs were made with before they became params (the function's defaults), and the quick
+    profile's are smaller."""
+    import inspect
+
+    from rugbot import params
+    sig = inspect.signature(domain.domain_classifier).parameters
+    defaults = {"folds": sig["folds"].default, "max_iter": sig["max_iter"].default,
+                "bootstrap": sig["n_boot"].default, "frames_per_domain": sig["per_domain"].default}
+    assert params.load("paper").domain.model_dump() == defaults
+    quick = params.load("quick").domain
+    assert quick.max_iter < defaults["max_iter"] and quick.folds <= defaults["folds"]
