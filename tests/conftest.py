@@ -37,8 +37,12 @@ def pytest_configure(config):
     it, and pytest-xdist's workers inherit it (they are started after this hook), so each kernel's
     calibration and the C kernels' build happen once a session, not once a worker. A test that
     needs a private cache still sets its own (``tmp_out``)."""
+    config.addinivalue_line("markers", "needs_cc: needs rugbot.native's C kernels; skipped, naming why, where they "
+                                       "cannot be built (checked when the test runs, not when its module is imported)")
     if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get(SESSION_CACHE_ENV):
-        return                                            # an xdist worker: the controller made it
+        _start_quick_run_before_collection(config)        # an xdist worker: the controller made the folders
+        return
+    config._rugbot_t0 = psutil.Process().create_time()   # when pytest started (the summary's clock)
     d = tempfile.mkdtemp(prefix="rugbot-test-cache-")
     q = tempfile.mkdtemp(prefix="rugbot-test-quick-")
     r = tempfile.mkdtemp(prefix="rugbot-test-quick-run-")
@@ -47,6 +51,7 @@ def pytest_configure(config):
     os.environ[SESSION_CACHE_ENV] = os.environ["RUGBOT_CACHE"] = d
     os.environ[QUICK_CACHE_ENV] = q
     os.environ[QUICK_RUN_ENV] = r
+    _start_quick_run_before_collection(config)
 
 
 def pytest_unconfigure(config):
@@ -183,21 +188,91 @@ def wait_quick_run(section: str | None = None) -> Path:
         time.sleep(1)
 
 
-def pytest_collection_finish(session):
-    """Once the tests are collected: if any reads the quick run, start it (the first worker, or the
-    only process), then lower this process's priority below it."""
-    config = session.config
-    if config.option.collectonly or (config.getoption("dist", "no") != "no" and not hasattr(config, "workerinput")):
-        return                                            # listing tests, or the xdist controller (it runs none)
-    if not any({"quick_paper", "quick_cache"} & set(getattr(i, "fixturenames", ())) for i in session.items):
-        return
+def _runs_tests(config) -> bool:
+    """False when listing tests, and in the xdist controller (it runs none)."""
+    return not (config.option.collectonly or (config.getoption("dist", "no") != "no" and not hasattr(config, "workerinput")))
+
+
+def _nice_steps() -> int:
     raw = os.environ.get(NICE_ENV, "10")
     if not raw.strip().isdigit() or int(raw) > 19:
         raise pytest.UsageError(f"{NICE_ENV}={raw!r}: expected a whole number of nice steps, 0-19 (0: the tests "
                                 f"at the quick run's priority)")
+    return int(raw)
+
+
+def _whole_files_that_read_the_quick_run(config) -> bool:
+    """Before collection: whether the session runs whole test files (or folders, as `make test` does)
+    and one of them asks for the quick run (``quick_paper`` / ``quick_cache`` in its text). False as
+    soon as anything selects within files (a node id, -k, -m, --lf, --deselect): then the tests decide,
+    once collected. Every process of a session answers the same, from the same arguments."""
+    o = config.option
+    if o.keyword or o.markexpr or getattr(o, "lf", False) or getattr(o, "deselect", None):
+        return False
+    root, here = Path(str(config.invocation_params.dir)), Path(__file__).resolve().parent
+    files = []
+    for a in config.args or ["."]:
+        if "::" in a:
+            return False
+        p = (root / a).resolve()
+        if p.is_file():
+            files.append(p)
+        elif p.is_dir() and (p == here or p in here.parents or here in p.parents):   # only this folder's tests
+            files += sorted((here if p in here.parents else p).rglob("test_*.py"))   # have these fixtures
+    for f in files:
+        try:
+            text = f.read_text(errors="replace")
+        except OSError:
+            continue
+        if "quick_paper" in text or "quick_cache" in text:
+            return True
+    return False
+
+
+def _start_quick_run_before_collection(config) -> None:
+    """Where the session will read the quick run (:func:`_whole_files_that_read_the_quick_run`),
+    start it before collecting (the first worker, or the only process) and lower this process's
+    priority now: collecting takes each worker about 10 s, the run's lead on the suite's critical
+    path. ``pytest_collection_finish`` stops it if no collected test reads it after all."""
+    if not _runs_tests(config) or not _whole_files_that_read_the_quick_run(config):
+        return
+    nice = _nice_steps()
     if os.environ.get("PYTEST_XDIST_WORKER", "gw0") == "gw0":
         _launch_quick_run(config)
-    lower_priority(int(raw))
+    lower_priority(nice)
+    config._rugbot_lowered = True
+
+
+def pytest_collection_finish(session):
+    """Once the tests are collected: if any reads the quick run, start it (the first worker, or the
+    only process) unless it started before collection, and lower this process's priority below it;
+    if none does, stop a run started before collection. The worker that does not start the run then
+    builds the C kernels, so that the other need not spend its collection or tests on it."""
+    config = session.config
+    if not _runs_tests(config):
+        return
+    if not any({"quick_paper", "quick_cache"} & set(getattr(i, "fixturenames", ())) for i in session.items):
+        proc = getattr(config, "_rugbot_quick_run", None)
+        if proc is not None:
+            _stop_quick_run(proc)
+        return
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    if not getattr(config, "_rugbot_lowered", False):
+        nice = _nice_steps()
+        if worker == "gw0":
+            _launch_quick_run(config)
+        lower_priority(nice)
+        config._rugbot_lowered = True
+    if worker != "gw0" and any(i.get_closest_marker("needs_cc") for i in session.items):
+        from rugbot import native
+        native.available()                    # built into the session's cache, at this worker's lowered priority
+
+
+def pytest_runtest_setup(item):
+    if item.get_closest_marker("needs_cc"):
+        from rugbot import native
+        if not native.available():
+            pytest.skip(f"no C kernels here: {native.why_unavailable()}")
 
 
 def lower_priority(nice: int) -> None:
@@ -245,8 +320,10 @@ def pytest_terminal_summary(terminalreporter):
     m = Path(os.environ.get(QUICK_RUN_ENV, "/nonexistent")) / "out" / "MANIFEST.json"
     try:
         m = json.loads(m.read_text())
+        t0 = getattr(terminalreporter.config, "_rugbot_t0", None)
+        began = (_quick_run_dir() / "pid").stat().st_mtime - t0 if t0 else None
         terminalreporter.write_line(f"the session's quick paper run: {m['total_seconds']} s, {m['cpu_seconds']} CPU-seconds "
-                                    f"(its MANIFEST.json)")
+                                    f"(its MANIFEST.json)" + (f", started {began:.1f} s after pytest" if began else ""))
     except (OSError, ValueError, KeyError):
         pass                                              # no run this session, or it did not finish
     if not _SECONDS:

@@ -109,8 +109,9 @@ def test_use_packed_dropout_swaps_every_dropout_and_keeps_p():
 # ------------------------------------------------------------------------------------------
 # Fused masks (rugbot/native/dropout.c): drawn, applied and recomputed in one C pass
 # ------------------------------------------------------------------------------------------
-# the kernels need a C compiler; without one the fallback test below still runs
-needs_cc = pytest.mark.skipif(not native.available(), reason=f"no C kernels here: {native.why_unavailable()}")
+# the kernels need a C compiler; without one the fallback test below still runs. Checked when each
+# test runs (tests/conftest.py), not here: collecting this module must not build them in every worker
+needs_cc = pytest.mark.needs_cc
 
 
 def _mask_of_next_call(x, p, seed=11):
