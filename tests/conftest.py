@@ -51,6 +51,8 @@ def pytest_configure(config):
     os.environ[SESSION_CACHE_ENV] = os.environ["RUGBOT_CACHE"] = d
     os.environ[QUICK_CACHE_ENV] = q
     os.environ[QUICK_RUN_ENV] = r
+    if not _runs_tests(config) and not config.option.collectonly:
+        _nice_steps()                 # the xdist controller: a bad RUGBOT_TEST_NICE in one line, before any worker starts
     _start_quick_run_before_collection(config)
 
 
