@@ -37,8 +37,8 @@ def pytest_configure(config):
     it, and pytest-xdist's workers inherit it (they are started after this hook), so each kernel's
     calibration and the C kernels' build happen once a session, not once a worker. A test that
     needs a private cache still sets its own (``tmp_out``)."""
-    config.addinivalue_line("markers", "needs_cc: needs rugbot.native's C kernels; skipped, naming why, where they "
-                                       "cannot be built (checked when the test runs, not when its module is imported)")
+    if not config.option.collectonly:
+        config._rugbot_nice = _nice_steps()               # a bad RUGBOT_TEST_NICE: one line, in every process, at once
     if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get(SESSION_CACHE_ENV):
         _start_quick_run_before_collection(config)        # an xdist worker: the controller made the folders
         return
@@ -51,8 +51,6 @@ def pytest_configure(config):
     os.environ[SESSION_CACHE_ENV] = os.environ["RUGBOT_CACHE"] = d
     os.environ[QUICK_CACHE_ENV] = q
     os.environ[QUICK_RUN_ENV] = r
-    if not _runs_tests(config) and not config.option.collectonly:
-        _nice_steps()                 # the xdist controller: a bad RUGBOT_TEST_NICE in one line, before any worker starts
     _start_quick_run_before_collection(config)
 
 
@@ -71,6 +69,7 @@ def pytest_unconfigure(config):
 # the run goes at nearly the pace it has alone. Both workers take the other tests meanwhile; those
 # that read the run wait for it (``quick_paper``), those that read only its cache wait for its
 # section 04, by when its data and every run of the grid are stored (``quick_cache``).
+QUICK_FIXTURES = ("quick_paper", "quick_cache")   # the fixtures that read the run (below); a test asking for either reads it
 QUICK_RUN_TIMEOUT_S = 3600          # the run alone takes ~4.5 min; a machine 10x slower still finishes
 
 
@@ -226,7 +225,7 @@ def _whole_files_that_read_the_quick_run(config) -> bool:
             text = f.read_text(errors="replace")
         except OSError:
             continue
-        if "quick_paper" in text or "quick_cache" in text:
+        if any(name in text for name in QUICK_FIXTURES):
             return True
     return False
 
@@ -236,12 +235,18 @@ def _start_quick_run_before_collection(config) -> None:
     start it before collecting (the first worker, or the only process) and lower this process's
     priority now: collecting takes each worker about 10 s, the run's lead on the suite's critical
     path. ``pytest_collection_finish`` stops it if no collected test reads it after all."""
-    if not _runs_tests(config) or not _whole_files_that_read_the_quick_run(config):
+    if _runs_tests(config) and _whole_files_that_read_the_quick_run(config):
+        _start_quick_run(config)
+
+
+def _start_quick_run(config) -> None:
+    """Start the quick run (the first worker, or the only process) and lower this process's
+    priority below it; once a session, whichever hook asks first."""
+    if getattr(config, "_rugbot_lowered", False):
         return
-    nice = _nice_steps()
     if os.environ.get("PYTEST_XDIST_WORKER", "gw0") == "gw0":
         _launch_quick_run(config)
-    lower_priority(nice)
+    lower_priority(config._rugbot_nice)
     config._rugbot_lowered = True
 
 
@@ -253,19 +258,13 @@ def pytest_collection_finish(session):
     config = session.config
     if not _runs_tests(config):
         return
-    if not any({"quick_paper", "quick_cache"} & set(getattr(i, "fixturenames", ())) for i in session.items):
+    if not any(set(QUICK_FIXTURES) & set(getattr(i, "fixturenames", ())) for i in session.items):
         proc = getattr(config, "_rugbot_quick_run", None)
         if proc is not None:
             _stop_quick_run(proc)
         return
-    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-    if not getattr(config, "_rugbot_lowered", False):
-        nice = _nice_steps()
-        if worker == "gw0":
-            _launch_quick_run(config)
-        lower_priority(nice)
-        config._rugbot_lowered = True
-    if worker != "gw0" and any(i.get_closest_marker("needs_cc") for i in session.items):
+    _start_quick_run(config)
+    if os.environ.get("PYTEST_XDIST_WORKER", "gw0") != "gw0" and any(i.get_closest_marker("needs_cc") for i in session.items):
         from rugbot import native
         native.available()                    # built into the session's cache, at this worker's lowered priority
 
@@ -323,9 +322,9 @@ def pytest_terminal_summary(terminalreporter):
     try:
         m = json.loads(m.read_text())
         t0 = getattr(terminalreporter.config, "_rugbot_t0", None)
-        began = (_quick_run_dir() / "pid").stat().st_mtime - t0 if t0 else None
+        began = (_quick_run_dir() / "pid").stat().st_mtime - t0 if t0 is not None else None
         terminalreporter.write_line(f"the session's quick paper run: {m['total_seconds']} s, {m['cpu_seconds']} CPU-seconds "
-                                    f"(its MANIFEST.json)" + (f", started {began:.1f} s after pytest" if began else ""))
+                                    f"(its MANIFEST.json)" + (f", started {began:.1f} s after pytest" if began is not None else ""))
     except (OSError, ValueError, KeyError):
         pass                                              # no run this session, or it did not finish
     if not _SECONDS:
