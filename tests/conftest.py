@@ -284,8 +284,9 @@ def lower_priority(nice: int) -> None:
     of the quick run -- starts a session of its own; so a worker's nice value alone would not yield
     to them. A pytest-xdist worker therefore starts a session of its own too (``os.setsid``: the
     controller keeps the terminal, and Ctrl-C) and lowers that group (``/proc/self/autogroup``); it
-    ends with the worker, so nothing outlives the suite. Without xdist only the nice value is lowered:
-    that process may be the one a terminal's Ctrl-C goes to."""
+    ends with the worker, so nothing outlives the suite; what its tests start in sessions of their
+    own is lowered the same way (:func:`_lower_new_sessions`). Without xdist only the nice value is
+    lowered: that process may be the one a terminal's Ctrl-C goes to."""
     if nice <= 0:
         return
     os.nice(nice)
@@ -296,7 +297,58 @@ def lower_priority(nice: int) -> None:
         with open("/proc/self/autogroup", "w") as f:
             f.write(str(nice))
     except OSError:
-        pass                                # not a session of its own, or not ours to lower: the nice value is enough
+        return                              # not a session of its own, or not ours to lower: the nice value is enough
+    threading.Thread(target=_lower_new_sessions, args=(nice,), daemon=True, name="lower-new-sessions").start()
+
+
+def _lower_new_sessions(nice: int, every_s: float = 0.5) -> None:
+    """Every ``every_s``, lower each process this worker started that leads a session of its own to
+    the worker's ``nice``, except the quick run and what it starts. Such a process (every Jupyter
+    kernel, JupyterLab, Chromium, a test's own ``start_new_session``) is a new autogroup at nice 0,
+    which would take the CPU from the quick run as an equal, whatever its nice value."""
+    me, seen, quick = os.getpid(), set(), None
+    while True:
+        time.sleep(every_s)
+        if quick is None:
+            try:
+                quick = int((_quick_run_dir() / "pid").read_text())    # the run's own tree is left as it is
+            except (KeyError, OSError, ValueError):
+                pass
+        procs = _processes()
+        children = defaultdict(list)
+        for pid, (ppid, _, _) in procs.items():
+            children[ppid].append(pid)
+        todo = list(children[me])
+        while todo:
+            pid = todo.pop()
+            if pid == quick:
+                continue
+            todo += children[pid]
+            _, sid, start = procs[pid]
+            if sid != pid or (pid, start) in seen:
+                continue
+            seen.add((pid, start))
+            try:
+                with open(f"/proc/{pid}/autogroup", "r+") as f:
+                    if f.read().split()[-1] == "0":
+                        f.seek(0)
+                        f.write(str(nice))
+            except (OSError, IndexError):
+                pass                        # gone, or not ours
+
+
+def _processes() -> dict[int, tuple[int, int, int]]:
+    """``{pid: (parent pid, session id, start time)}`` of every process, from ``/proc/<pid>/stat``."""
+    out = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat", "rb") as f:
+                    fields = f.read().rsplit(b")", 1)[1].split()
+                out[int(d)] = (int(fields[1]), int(fields[3]), int(fields[19]))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
 
 
 # Each worker's test seconds (setup + call + teardown), reported at the end of an xdist run: what
