@@ -202,7 +202,7 @@ def appearance_rows(params: Params, fr: pd.DataFrame, X: np.ndarray, ok: np.ndar
         with tempfile.TemporaryDirectory(prefix="rugbot-dv-") as d:
             path = os.path.join(d, "X.npy")
             np.save(path, np.asarray(X, np.float32))
-            with ProcessPoolExecutor(min(workers, len(jobs)), **pool_options()) as ex:
+            with ProcessPoolExecutor(min(workers, len(jobs)), **pool_options(kind="scikit-learn")) as ex:
                 got = list(ex.map(_fit_predict, *zip(*[(path, jobs[i], y[jobs[i]], test, vp, params.seed) for i in order_])))
     else:
         got = [_fit_predict(X, jobs[i], y[jobs[i]], test, vp, params.seed) for i in order_]

@@ -57,7 +57,7 @@ def out_of_fold(jobs: list, workers: int = 1) -> list[np.ndarray]:
         from concurrent.futures import ProcessPoolExecutor
 
         from rugbot.workers import pool_options
-        with ProcessPoolExecutor(min(workers, len(tasks)), **pool_options()) as ex:
+        with ProcessPoolExecutor(min(workers, len(tasks)), **pool_options(kind="scikit-learn")) as ex:
             parts = list(ex.map(fold_proba, *zip(*tasks)))
     else:
         parts = [fold_proba(*t) for t in tasks]

@@ -4,11 +4,15 @@ Every pool of this package (the sim episodes, the surrogate clips, the training 
 grouped folds, the closed-loop episodes) is built from :func:`pool_options`:
 
 * **forkserver, torch imported once.** Workers are forked from a server process that has
-  imported :data:`PRELOAD` (torch, pandas, scikit-learn and the training code) and nothing else: no OpenGL,
-  MuJoCo or kernel state, so each worker starts as clean as a spawned interpreter, without
-  paying for a fresh ``import torch`` (``benchmarks/pool_start.py`` measures the difference).
-  The server is started once per process, by its first pool, and keeps the modules of that
-  moment: after editing ``rugbot/``, restart the kernel, as for the kernel's own imports.
+  imported what its pools' workers need (:data:`PRELOAD`, by the kind of work: torch, pandas,
+  scikit-learn and the training code for training) and nothing else: no OpenGL, MuJoCo or kernel
+  state, so each worker starts as clean as a spawned interpreter, without paying for a fresh
+  ``import torch`` (``benchmarks/pool_start.py`` measures the difference). The server is started
+  once per process, by its first pool, and keeps the modules of that moment: after editing
+  ``rugbot/``, restart the kernel, as for the kernel's own imports. A pool whose kind needs more
+  than the running server preloaded replaces it, once no worker of the old one is alive
+  (:func:`context`); beside a live pool it uses the server as it is, and its workers import the
+  rest themselves.
 * **the creator's environment.** The server keeps the environment it was started with; each
   worker takes the creator's ``os.environ`` as it is when the pool is built (the cache, the
   output folder, the progress log, ``MUJOCO_GL``) before anything else runs.
@@ -36,18 +40,41 @@ PR_SET_PDEATHSIG = 1
 #: boosted trees and scipy's splines (the surrogate's motion): ~1.2 s once in the server, against
 #: ~2 s in each worker that fits a LogReg, scores folds or renders a clip (one-off readings on the
 #: AVX-512 AMD host; docs/performance.md, "Fewer imports in the quick run")
-PRELOAD = ("rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
-           "rugbot.models.transformer", "torch._dynamo", "sklearn.linear_model", "sklearn.pipeline",
-           "sklearn.preprocessing", "sklearn.ensemble", "sklearn.model_selection", "scipy.interpolate")
+#: By kind of pool (``pool_options(kind=...)``), from a trace of which packages each pool's workers
+#: import (docs/performance.md): the clips and renders never import torch or scikit-learn, the
+#: grouped folds and LogReg heads never torch. ``training`` holds every other kind's modules.
+_SKLEARN = ("sklearn.linear_model", "sklearn.pipeline", "sklearn.preprocessing", "sklearn.ensemble",
+            "sklearn.model_selection")
+PRELOAD = {
+    "training": ("rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
+                 "rugbot.models.transformer", "torch._dynamo", *_SKLEARN, "scipy.interpolate", "pandas"),
+    "scikit-learn": (*_SKLEARN, "scipy.interpolate", "pandas"),    # rugbot.grouped_cv's folds, the LogReg heads
+    "clips": ("scipy.interpolate", "pandas"),                    # rendering, tracking, the sim's episodes
+}
 
 
 _STOP_AT_EXIT = []
 
 
-def context():
-    """The start method of every pool: ``forkserver`` with :data:`PRELOAD` imported in the server."""
+def context(kind: str = "training"):
+    """The start method of every pool: ``forkserver``, its server importing ``PRELOAD[kind]``.
+
+    The server is one per process. If one runs and lacks some of ``kind``'s modules, it is
+    stopped and the next pool starts one with both sets, unless a worker of it is still alive (a
+    pool not shut down): then the server stays, and the new pool's workers import the rest."""
+    if kind not in PRELOAD:
+        raise ValueError(f"pool kind {kind!r}: expected one of {', '.join(PRELOAD)}")
+    from multiprocessing import forkserver
+
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(list(PRELOAD))   # read when the server starts (this process's first pool)
+    fs, want = forkserver._forkserver, list(PRELOAD[kind])
+    if getattr(fs, "_forkserver_pid", None) is None:
+        ctx.set_forkserver_preload(want)        # read when the server starts (this pool's first worker)
+    else:
+        have = list(getattr(fs, "_preload_modules", None) or ())
+        if not set(want) <= set(have) and not _has_live_children(fs._forkserver_pid):
+            stop_server()
+            ctx.set_forkserver_preload(have + [m for m in want if m not in have])
     if not _STOP_AT_EXIT:
         _STOP_AT_EXIT.append(atexit.register(stop_helpers))
         _before_kernel_shutdown(stop_helpers)
@@ -126,12 +153,30 @@ def stop_server(timeout_s: float = 10.0) -> None:
     fs._forkserver_pid = fs._forkserver_address = None
 
 
-def pool_options(initializer=None, *args) -> dict:
+def _has_live_children(pid: int) -> bool:
+    """Whether process ``pid`` (the fork server) has a child that is not a zombie: a worker of a pool
+    not yet shut down. True where /proc cannot say, so nothing live is ever cut off."""
+    try:
+        kids = []
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{tid}/children") as f:
+                kids += f.read().split()
+        for c in kids:
+            with open(f"/proc/{c}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] != "Z":
+                    return True
+        return False
+    except (OSError, IndexError):
+        return True
+
+
+def pool_options(initializer=None, *args, kind: str = "training") -> dict:
     """Keyword arguments for ``ProcessPoolExecutor`` (``mp_context``, ``initializer``, ``initargs``):
-    the workers of :func:`context`, in this process's environment, ending with this process, then
-    ``initializer(*args)`` if given. For a ``multiprocessing.Pool``, ``context().Pool(n,
-    initializer=o["initializer"], initargs=o["initargs"])`` with ``o`` these options."""
-    return {"mp_context": context(), "initializer": _start,
+    the workers of :func:`context` for ``kind`` of work (a key of :data:`PRELOAD`), in this
+    process's environment, ending with this process, then ``initializer(*args)`` if given. For a
+    ``multiprocessing.Pool``, ``context().Pool(n, initializer=o["initializer"],
+    initargs=o["initargs"])`` with ``o`` these options."""
+    return {"mp_context": context(kind), "initializer": _start,
             "initargs": (os.getpid(), _start_time(os.getpid()), dict(os.environ), initializer, args)}
 
 

@@ -111,7 +111,8 @@ def test_a_neural_runs_spec_imports_no_torch_where_torch_has_no_gpu_build():
 def test_the_fork_servers_preload_holds_no_opengl_mujoco_or_kernel_state():
     """What every pool's server imports before forking (``rugbot.workers.PRELOAD``): the training
     code, and nothing a worker must not inherit (a GL or MuJoCo context, a kernel's sockets)."""
-    loaded = _packages(_loaded("import importlib\nfrom rugbot.workers import PRELOAD\nfor m in PRELOAD: importlib.import_module(m)"))
+    loaded = _packages(_loaded("import importlib\nfrom rugbot.workers import PRELOAD\n"
+                               "for m in {m for mods in PRELOAD.values() for m in mods}: importlib.import_module(m)"))
     assert {"torch", "sklearn", "scipy"} <= loaded
     bad = loaded & {"mujoco", "OpenGL", "cv2", "matplotlib", "IPython", "ipykernel", "zmq"}
     assert not bad, f"the fork server's preload loads {sorted(bad)}"

@@ -98,3 +98,60 @@ def test_workers_run_in_the_environment_their_creator_has_when_it_builds_the_poo
         with ProcessPoolExecutor(2, **pool_options()) as ex:
             got.append(set(ex.map(_env, ["RUGBOT_TEST_POOL_ENV"] * 4)))
     assert got == [{"first"}, {"second"}]
+
+
+KINDS = textwrap.dedent("""
+    import json, os, sys
+    from concurrent.futures import ProcessPoolExecutor
+    from rugbot import workers
+
+    def probe(_):                 # the worker's server, and whether it preloaded scikit-learn's trees
+        return os.getppid(), "sklearn.ensemble" in sys.modules
+
+    def pool(kind):
+        return ProcessPoolExecutor(2, **workers.pool_options(kind=kind))
+
+    def seen(ex):
+        return sorted(set(ex.map(probe, range(4))))
+
+    if __name__ == "__main__":
+        out = {}
+        with pool("clips") as ex:
+            out["clips"] = seen(ex)
+        with pool("scikit-learn") as ex:           # needs more: the idle server is replaced
+            out["sklearn"] = seen(ex)
+        with pool("clips") as ex:                  # covered: the same server
+            out["clips_again"] = seen(ex)
+        live = pool("clips")
+        out["live"] = seen(live)
+        with pool("training") as ex:               # needs more, beside a live pool: the server stays
+            out["training_beside_live"] = seen(ex)
+        out["live_after"] = seen(live)             # and the live pool still works
+        live.shutdown()
+        try:
+            workers.pool_options(kind="gpu")
+        except ValueError as e:
+            out["bad_kind"] = str(e)
+        print(json.dumps(out), flush=True)
+""")
+
+
+def test_a_pools_server_preloads_its_kind_and_is_replaced_only_when_idle(tmp_path):
+    """A pool's fork server imports what its kind of work needs (rugbot.workers.PRELOAD); a pool that
+    needs more replaces an idle server, never one whose workers are still alive."""
+    import json
+
+    from rugbot.workers import PRELOAD
+    for kind, mods in PRELOAD.items():             # a server started for training serves every kind
+        assert set(mods) <= set(PRELOAD["training"]), kind
+    script = tmp_path / "kinds.py"
+    script.write_text(KINDS)
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, cwd=tmp_path, timeout=300,
+                       env={**os.environ, "PYTHONPATH": os.getcwd()})
+    assert r.returncode == 0, r.stderr[-2000:]
+    out = {k: v if k == "bad_kind" else [tuple(x) for x in v] for k, v in json.loads(r.stdout).items()}
+    (clips_server, clips_trees), = out["clips"]
+    (sk_server, sk_trees), = out["sklearn"]
+    assert not clips_trees and sk_trees and sk_server != clips_server
+    assert out["clips_again"] == out["live"] == out["training_beside_live"] == out["live_after"] == [(sk_server, True)]
+    assert "pool kind 'gpu': expected one of training, scikit-learn, clips" in out["bad_kind"]

@@ -171,7 +171,7 @@ def _clip_records(jobs: list[dict], todo: list[dict], pj: dict, workers: int, pr
             recs.append(_process(j, pj))
             bar.update()
     if workers > 1 and len(todo) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), **pool_options()) as ex:
+        with ProcessPoolExecutor(max_workers=min(workers, len(todo)), **pool_options(kind="clips")) as ex:
             futs = [ex.submit(_process, j, pj) for j in todo]
             for f in as_completed(futs):
                 recs.append(f.result())

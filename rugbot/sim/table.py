@@ -115,7 +115,7 @@ def generate(params: Params, progress: bool = True) -> tuple[pd.DataFrame, pd.Da
             bar.update()
     else:
         # forked from the pools' server: no inherited OpenGL or MuJoCo state (rugbot.workers)
-        o = pool_options(_init, pj)
+        o = pool_options(_init, pj, kind="clips")
         with o["mp_context"].Pool(workers, initializer=o["initializer"], initargs=o["initargs"]) as pool:
             for r in pool.imap(_episode, range(n), chunksize=1):
                 results.append(r)

@@ -183,7 +183,7 @@ def videos(params: Params, progress: bool = True) -> pd.DataFrame:
                     _CAM.close()
                     _CAM = None      # the renderer and its model are not kept in this process
             else:
-                o = pool_options(_init, pj)
+                o = pool_options(_init, pj, kind="clips")
                 with o["mp_context"].Pool(workers, initializer=o["initializer"], initargs=o["initargs"]) as pool:
                     for _ in pool.imap_unordered(_render, todo, chunksize=1):
                         bar.update()
