@@ -3,6 +3,11 @@ function on fixed weights with dropout off, its gradients are right, packed drop
 the right fraction and repeat for a seed, fused (C) dropout applies exactly the mask its seed
 names, fused (C) attention is the same function with its seed's mask, and the device is chosen and
 keyed as documented."""
+import os
+import shutil
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -239,6 +244,23 @@ def test_a_failed_build_is_not_retried(monkeypatch, tmp_path):
         assert n_calls <= 2, f"the compiler ran {n_calls} times"       # --version, then the compile
     finally:
         native.reset()
+
+
+@needs_cc
+def test_processes_asking_at_once_compile_the_kernels_once(tmp_path):
+    """Two processes with an empty cache ask for the kernels together (as the suite's two workers,
+    or two notebooks' kernels, do): one compiles, the other waits for it and loads the same file."""
+    log, real = tmp_path / "compiles", os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
+    cc = tmp_path / "slow-cc"
+    cc.write_text(f'#!/bin/sh\ncase "$*" in *-shared*) echo compile >> {log}; sleep 1;; esac\nexec {real} "$@"\n')
+    cc.chmod(0o755)
+    env = {**os.environ, "CC": str(cc), "RUGBOT_CACHE": str(tmp_path / "cache")}
+    code = "from rugbot import native; native.library(); print(native.build_key())"
+    procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True) for _ in range(2)]
+    keys = [p.communicate(timeout=120)[0].strip() for p in procs]
+    assert [p.returncode for p in procs] == [0, 0] and keys[0] == keys[1] != "None", keys
+    assert log.read_text().splitlines() == ["compile"], "the compiler ran once for each process"
+    assert [f.name for f in (tmp_path / "cache" / "native").glob("*.so")] == [f"kernels-{keys[0]}.so"]
 
 
 @needs_cc

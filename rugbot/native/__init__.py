@@ -5,7 +5,8 @@
 with ``cc -O3 -march=native`` into one shared object in the cache (``RUGBOT_CACHE/native``),
 keyed by a hash of the sources, the compiler's version and the CPU's flags, so a changed source
 or another machine gets its own build. The shared object is written under a temporary name and
-renamed into place (a killed build leaves nothing), and loaded with :mod:`ctypes`: no torch
+renamed into place (a killed build leaves nothing), built once when several processes ask at
+once (an ``flock`` on a lock file beside it), and loaded with :mod:`ctypes`: no torch
 headers, no build tools beyond a C compiler.
 
 Who calls them: ``dropout_masks="fused"`` (:mod:`rugbot.engine.dropout`) draws, applies and (in
@@ -17,12 +18,14 @@ what it measured: ``docs/engine.md``.
 from __future__ import annotations
 
 import ctypes
+import fcntl
 import hashlib
 import os
 import platform
 import shutil
 import subprocess
 import tempfile
+from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 
@@ -91,19 +94,9 @@ def _compile_and_load() -> ctypes.CDLL:
     _BUILD_KEY = key
     out = cache_dir("native") / f"kernels-{key}.so"
     if not out.exists():
-        fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".kernels-", suffix=".so")
-        os.close(fd)
-        try:
-            r = subprocess.run([cc, "-O3", "-march=native", "-shared", "-fPIC", "-o", tmp, *map(str, SOURCES)],
-                               capture_output=True, text=True, timeout=120)
-            if r.returncode != 0:
-                lines = r.stderr.strip().splitlines()
-                msg = next((ln for ln in lines if "error" in ln), lines[-1] if lines else "(no message)")
-                raise NativeUnavailable(f"{'/'.join(f.name for f in SOURCES)}: {cc} failed: {msg}")
-            os.replace(tmp, out)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        with _build_lock(out):             # processes asking at once: one compiles, the others wait and load
+            if not out.exists():
+                _compile(cc, out)
     try:
         lib = ctypes.CDLL(str(out))
     except OSError as e:
@@ -127,6 +120,41 @@ def _compile_and_load() -> ctypes.CDLL:
     for name in ("rb_gather_blocks", "rb_scatter_blocks"):
         getattr(lib, name).argtypes, getattr(lib, name).restype = [P, P, P, P, I64], None
     return lib
+
+
+def _compile(cc: str, out: Path) -> None:
+    """Compile :data:`SOURCES` into ``out``, written under a temporary name and renamed into place."""
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=".kernels-", suffix=".so")
+    os.close(fd)
+    try:
+        r = subprocess.run([cc, "-O3", "-march=native", "-shared", "-fPIC", "-o", tmp, *map(str, SOURCES)],
+                           capture_output=True, text=True, timeout=120)
+        if r.returncode != 0:
+            lines = r.stderr.strip().splitlines()
+            msg = next((ln for ln in lines if "error" in ln), lines[-1] if lines else "(no message)")
+            raise NativeUnavailable(f"{'/'.join(f.name for f in SOURCES)}: {cc} failed: {msg}")
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+@contextmanager
+def _build_lock(out: Path):
+    """An exclusive ``flock`` on ``out``'s lock file while one process builds it. The kernel drops
+    the lock when its holder exits, so a killed build never blocks the next one; where the cache's
+    file system refuses locks, each process builds on its own as before (the rename keeps that safe)."""
+    try:
+        f = open(out.with_suffix(".lock"), "a")
+    except OSError:
+        yield
+        return
+    with f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        yield
 
 
 _BUILD_KEY: str | None = None
