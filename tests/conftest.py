@@ -246,7 +246,7 @@ def _start_quick_run(config) -> None:
         return
     if os.environ.get("PYTEST_XDIST_WORKER", "gw0") == "gw0":
         _launch_quick_run(config)
-    lower_priority(config._rugbot_nice)
+    lower_priority(config._rugbot_nice, getattr(config, "_rugbot_quick_run", None))
     config._rugbot_lowered = True
 
 
@@ -276,8 +276,9 @@ def pytest_runtest_setup(item):
             pytest.skip(f"no C kernels here: {native.why_unavailable()}")
 
 
-def lower_priority(nice: int) -> None:
-    """This test process, and what it starts, ``nice`` steps below the quick run.
+def lower_priority(nice: int, spare=None) -> None:
+    """This test process, and what it starts, ``nice`` steps below the quick run (``spare``, the
+    first worker's ``Popen`` of it, which keeps its priority).
 
     Where Linux groups processes by session for scheduling (``/proc/sys/kernel/sched_autogroup_enabled``),
     a nice value only ranks a process within its session, and every Jupyter kernel -- each section
@@ -294,60 +295,73 @@ def lower_priority(nice: int) -> None:
         return
     try:
         os.setsid()
-        with open("/proc/self/autogroup", "w") as f:
-            f.write(str(nice))
     except OSError:
-        return                              # not a session of its own, or not ours to lower: the nice value is enough
-    threading.Thread(target=_lower_new_sessions, args=(nice,), daemon=True, name="lower-new-sessions").start()
+        return                              # already a session leader: the nice value is enough
+    if _lower_group("self", nice, tries=10):    # else not ours to lower: the nice value is enough
+        threading.Thread(target=_lower_new_sessions, args=(nice, spare), daemon=True, name="lower-new-sessions").start()
 
 
-def _lower_new_sessions(nice: int, every_s: float = 0.5) -> None:
-    """Every ``every_s``, lower each process this worker started that leads a session of its own to
-    the worker's ``nice``, except the quick run and what it starts. Such a process (every Jupyter
-    kernel, JupyterLab, Chromium, a test's own ``start_new_session``) is a new autogroup at nice 0,
-    which would take the CPU from the quick run as an equal, whatever its nice value."""
-    me, seen, quick = os.getpid(), set(), None
+def _lower_group(pid, nice: int, tries: int = 1) -> bool:
+    """Set ``pid``'s autogroup to ``nice`` if it is at nice 0; whether it is off 0 now. Linux refuses
+    a second write within 100 ms, machine-wide, to a process without CAP_SYS_ADMIN (EAGAIN): then
+    it is tried again, ``tries`` times in all."""
+    for _ in range(tries):
+        try:
+            with open(f"/proc/{pid}/autogroup", "r+") as f:
+                if f.read().split()[-1] != "0":
+                    return True
+                f.seek(0)
+                f.write(str(nice))
+                f.flush()
+            return True
+        except BlockingIOError:
+            time.sleep(0.15)
+        except (OSError, IndexError):
+            return False                    # gone, or not ours
+    return False
+
+
+def _lower_new_sessions(nice: int, spare=None, every_s: float = 0.5) -> None:
+    """Every ``every_s``, lower the group of each process this worker started in a session other than
+    its own to the worker's ``nice``, except the quick run (``spare``) and what it starts. Such a
+    process (every Jupyter kernel, JupyterLab, Chromium, a test's own ``start_new_session``) is in
+    a new autogroup at nice 0, which would take the CPU from the quick run as an equal, whatever its
+    nice value. A group already off 0 is left; one whose write was refused is tried on the next pass."""
+    me = os.getpid()
     while True:
         time.sleep(every_s)
-        if quick is None:
-            try:
-                quick = int((_quick_run_dir() / "pid").read_text())    # the run's own tree is left as it is
-            except (KeyError, OSError, ValueError):
-                pass
-        procs = _processes()
-        children = defaultdict(list)
-        for pid, (ppid, _, _) in procs.items():
-            children[ppid].append(pid)
-        todo = list(children[me])
-        while todo:
-            pid = todo.pop()
-            if pid == quick:
-                continue
-            todo += children[pid]
-            _, sid, start = procs[pid]
-            if sid != pid or (pid, start) in seen:
-                continue
-            seen.add((pid, start))
-            try:
-                with open(f"/proc/{pid}/autogroup", "r+") as f:
-                    if f.read().split()[-1] == "0":
-                        f.seek(0)
-                        f.write(str(nice))
-            except (OSError, IndexError):
-                pass                        # gone, or not ours
+        skip = spare.pid if spare is not None and spare.returncode is None else None   # reaped: its pid may be reused
+        done = {os.getsid(0)}
+        try:
+            for pid in _descendants(me, skip):
+                try:
+                    sid = os.getsid(pid)
+                except OSError:
+                    continue
+                if sid not in done:
+                    done.add(sid)
+                    _lower_group(pid, nice)
+        except OSError:
+            continue
 
 
-def _processes() -> dict[int, tuple[int, int, int]]:
-    """``{pid: (parent pid, session id, start time)}`` of every process, from ``/proc/<pid>/stat``."""
-    out = {}
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                with open(f"/proc/{d}/stat", "rb") as f:
-                    fields = f.read().rsplit(b")", 1)[1].split()
-                out[int(d)] = (int(fields[1]), int(fields[3]), int(fields[19]))
-            except (OSError, IndexError, ValueError):
-                pass
+def _descendants(pid: int, skip: int | None) -> list[int]:
+    """``pid``'s descendants (``/proc/<pid>/task/*/children``), not entering ``skip``'s tree."""
+    out, todo, seen = [], [pid], {pid}
+    while todo:
+        p = todo.pop()
+        try:
+            kids = []
+            for tid in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{tid}/children") as f:
+                    kids += [int(k) for k in f.read().split()]
+        except (OSError, ValueError):
+            continue                        # gone
+        for k in kids:
+            if k != skip and k not in seen:
+                seen.add(k)
+                out.append(k)
+                todo.append(k)
     return out
 
 

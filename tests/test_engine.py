@@ -4,6 +4,7 @@ the right fraction and repeat for a seed, fused (C) dropout applies exactly the 
 names, fused (C) attention is the same function with its seed's mask, and the device is chosen and
 keyed as documented."""
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -252,12 +253,18 @@ def test_processes_asking_at_once_compile_the_kernels_once(tmp_path):
     or two notebooks' kernels, do): one compiles, the other waits for it and loads the same file."""
     log, real = tmp_path / "compiles", os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     cc = tmp_path / "slow-cc"
-    cc.write_text(f'#!/bin/sh\ncase "$*" in *-shared*) echo compile >> {log}; sleep 1;; esac\nexec {real} "$@"\n')
+    cc.write_text(f'#!/bin/sh\ncase "$*" in *-shared*) echo compile >> {shlex.quote(str(log))}; sleep 1;; esac\n'
+                  f'exec {shlex.quote(real)} "$@"\n')
     cc.chmod(0o755)
     env = {**os.environ, "CC": str(cc), "RUGBOT_CACHE": str(tmp_path / "cache")}
     code = "from rugbot import native; native.library(); print(native.build_key())"
     procs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, text=True) for _ in range(2)]
-    keys = [p.communicate(timeout=120)[0].strip() for p in procs]
+    try:
+        keys = [p.communicate(timeout=120)[0].strip() for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
     assert [p.returncode for p in procs] == [0, 0] and keys[0] == keys[1] != "None", keys
     assert log.read_text().splitlines() == ["compile"], "the compiler ran once for each process"
     assert [f.name for f in (tmp_path / "cache" / "native").glob("*.so")] == [f"kernels-{keys[0]}.so"]

@@ -33,8 +33,15 @@ def test_a_session_a_test_starts_yields_as_the_worker_does_and_the_quick_run_doe
         p.kill()
         p.wait()
     pid_file = Path(os.environ["RUGBOT_TEST_QUICK_RUN"]) / "pid"
-    if pid_file.exists() and not (pid_file.parent / "done.json").exists():
+    if not pid_file.exists() or (pid_file.parent / "done.json").exists():
+        return
+    from conftest import _descendants
+    run = int(pid_file.read_text())
+    lowered = []
+    for pid in [run, *_descendants(run, None)]:                # the run's papermill, its kernels and their pools
         try:
-            assert _autogroup_nice(int(pid_file.read_text())) == "0", "the quick run was lowered with the tests"
-        except FileNotFoundError:
-            pass                                                # it ended in between
+            if _autogroup_nice(pid) != "0":
+                lowered.append(pid)
+        except OSError:
+            pass                                                # ended in between
+    assert not lowered or (pid_file.parent / "done.json").exists(), f"the quick run's processes {lowered} were lowered with the tests"
