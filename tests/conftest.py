@@ -253,8 +253,7 @@ def _start_quick_run(config) -> None:
 def pytest_collection_finish(session):
     """Once the tests are collected: if any reads the quick run, start it (the first worker, or the
     only process) unless it started before collection, and lower this process's priority below it;
-    if none does, stop a run started before collection. The worker that does not start the run then
-    builds the C kernels, so that the other need not spend its collection or tests on it."""
+    if none does, stop a run started before collection."""
     config = session.config
     if not _runs_tests(config):
         return
@@ -264,9 +263,6 @@ def pytest_collection_finish(session):
             _stop_quick_run(proc)
         return
     _start_quick_run(config)
-    if os.environ.get("PYTEST_XDIST_WORKER", "gw0") != "gw0" and any(i.get_closest_marker("needs_cc") for i in session.items):
-        from rugbot import native
-        native.available()                    # built into the session's cache, at this worker's lowered priority
 
 
 def pytest_runtest_setup(item):

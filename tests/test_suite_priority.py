@@ -32,10 +32,10 @@ def test_a_session_a_test_starts_yields_as_the_worker_does_and_the_quick_run_doe
     finally:
         p.kill()
         p.wait()
-    pid_file = Path(os.environ["RUGBOT_TEST_QUICK_RUN"]) / "pid"
+    from conftest import _descendants, _quick_run_dir
+    pid_file = _quick_run_dir() / "pid"
     if not pid_file.exists() or (pid_file.parent / "done.json").exists():
         return
-    from conftest import _descendants
     run = int(pid_file.read_text())
     lowered = []
     for pid in [run, *_descendants(run, None)]:                # the run's papermill, its kernels and their pools
