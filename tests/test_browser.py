@@ -346,13 +346,33 @@ def _last_count(panel) -> int:
     return max([int(n) for p in prompts(panel) for n in re.findall(r"\d+", p)] or [0])
 
 
+def saved_notebook(path: Path, counts: list, timeout_s: float = 30) -> dict:
+    """The notebook as saved with the page's execution ``counts``. Jupyter Server writes a notebook in
+    place (its "atomic" writing only keeps a backup), and the tab can read clean before the save
+    that Ctrl+S asked for has landed (an autosave left it clean): so a read may find the file
+    empty, half written or an earlier save. Read until it parses and holds those counts."""
+    deadline, got = time.monotonic() + timeout_s, "(never read)"
+    while True:
+        try:
+            nb = json.loads(path.read_text())
+            got = [c.get("execution_count") for c in nb["cells"] if c["cell_type"] == "code"]
+            if got == counts:
+                return nb
+        except (OSError, ValueError, KeyError) as e:
+            got = f"{type(e).__name__}: {e}"
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{path}: not saved with the page's execution counts {counts} within "
+                                 f"{timeout_s:.0f} s; the file has {got}")
+        time.sleep(0.2)
+
+
 def ran_clean(page, panel, lab: "JupyterLab", name: str, before: int = 0) -> None:
     """Every code cell ran (a prompt number above ``before``), and none has an error output: the page
     shows an error and a warning alike (stderr), so save the notebook (Ctrl+S) and read it."""
     counts = [int(m.group(1)) if (m := re.fullmatch(r"\[(\d+)\]:", p)) else None for p in prompts(panel)]
     page.keyboard.press("Control+s")
     page.locator("#jp-main-dock-panel .lm-TabBar-tab.jp-mod-current:not(.jp-mod-dirty)").wait_for(timeout=30_000)
-    nb = json.loads((lab.root / name).read_text())
+    nb = saved_notebook(lab.root / name, counts)
     errors = [f"cell [{c.get('execution_count')}]: {o.get('ename')}: {o.get('evalue')}"
               for c in nb["cells"] if c["cell_type"] == "code" for o in c.get("outputs", []) if o.get("output_type") == "error"]
     assert not errors, errors

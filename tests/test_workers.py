@@ -34,8 +34,8 @@ CHILD = textwrap.dedent("""
         if kind == "runs":            # the training pool, as run_many builds it
             from rugbot import runs, toy
             opts = workers.pool_options(runs._init_worker, toy.frame_table(n_sim=1, n_real=(1, 1, 1), frames=30, seed=0))
-        else:                         # the surrogate-clip pool's
-            opts = workers.pool_options()
+        else:                         # the surrogate-clip pool's, as rugbot.sim and rugbot.recordings build it
+            opts = workers.pool_options(kind="clips")
         ex = ProcessPoolExecutor(2, **opts)
         pids = set(ex.map(pid_then_sleep, range(8)))
         for _ in range(2):
