@@ -21,6 +21,7 @@ from rugbot import params as params_mod
 from rugbot.progress import PROGRESS_ENV, Tail
 from rugbot.cache import STAGE_LOG_ENV, file_sha256, out_dir as default_out_dir, stage_summary, write_json
 from rugbot.params import REPO_ROOT
+from rugbot.params.files import files_read
 
 NOTEBOOKS_DIR = REPO_ROOT / "notebooks"
 # The packages whose versions go into the run record.
@@ -83,7 +84,8 @@ def status(out: str | Path = "figures", root: Path = REPO_ROOT) -> tuple[bool | 
 
     Returns ``(current, message)``: True when every file of :func:`code_files` is the one the
     run's ``MANIFEST.json`` recorded, False naming the files that changed (edited, added or
-    removed) since, None when there is no readable manifest.
+    removed) since, None when there is no readable manifest. Of the params files only those the
+    run read count (its ``params_file`` and the bases under it), where the manifest names one.
     """
     out = Path(out)
     out = out if out.is_absolute() else root / out
@@ -97,6 +99,8 @@ def status(out: str | Path = "figures", root: Path = REPO_ROOT) -> tuple[bool | 
     now = code_files(root)
     if isinstance(recorded, dict):
         changed = sorted(f for f in set(now) | set(recorded) if now.get(f) != recorded.get(f))
+        read = _params_read(m.get("params_file"), root)    # another profile's file does not make these outputs stale
+        changed = [f for f in changed if read is None or not f.startswith("params/") or f in read]
     else:                                  # an older manifest: ask git what changed since its commit
         changed = _git_changed(str(m.get("git_commit", "")).removesuffix("-dirty"), root)
         if changed is None:
@@ -109,6 +113,15 @@ def status(out: str | Path = "figures", root: Path = REPO_ROOT) -> tuple[bool | 
         return True, f"{where}: current -- made by {made} from the code and params checked out now (code hash {code_hash(now)})"
     shown = ", ".join(changed[:8]) + (f" and {len(changed) - 8} more" if len(changed) > 8 else "")
     return False, f"{where}: stale -- {len(changed)} file(s) changed since it was made ({made}): {shown}"
+
+
+def _params_read(params_file, root: Path) -> set[str] | None:
+    """The repository's params files (``params/...``) a run of ``params_file`` (its manifest's) read:
+    it and its bases. None when the manifest does not say which file it ran."""
+    if not isinstance(params_file, str) or not params_file:
+        return None
+    p = Path(params_file) if Path(params_file).is_absolute() else root / params_file
+    return {os.path.relpath(f, root) for f in files_read(p, params_dir=root / "params")}
 
 
 def _git_changed(commit: str, root: Path) -> list[str] | None:

@@ -174,8 +174,8 @@ def pool_options(initializer=None, *args, kind: str = "training") -> dict:
     """Keyword arguments for ``ProcessPoolExecutor`` (``mp_context``, ``initializer``, ``initargs``):
     the workers of :func:`context` for ``kind`` of work (a key of :data:`PRELOAD`), in this
     process's environment, ending with this process, then ``initializer(*args)`` if given. For a
-    ``multiprocessing.Pool``, ``context().Pool(n, initializer=o["initializer"],
-    initargs=o["initargs"])`` with ``o`` these options."""
+    ``multiprocessing.Pool``, ``o["mp_context"].Pool(n, initializer=o["initializer"],
+    initargs=o["initargs"])`` with ``o`` these options (the context of ``kind``)."""
     return {"mp_context": context(kind), "initializer": _start,
             "initargs": (os.getpid(), _start_time(os.getpid()), dict(os.environ), initializer, args)}
 

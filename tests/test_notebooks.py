@@ -343,6 +343,21 @@ def test_status_names_the_files_changed_since_the_outputs_were_made(tmp_path):
     (clone / "params" / "mine.yaml").write_text("profile: mine\n")
     current, msg = runner.status(out, root=clone)
     assert current is False and "2 file(s) changed" in msg and "rugbot/taxonomy.py" in msg and "params/mine.yaml" in msg
+    # a manifest that names its params file: only that file and its bases count among the params
+    quick = clone / "out" / "quick"
+    quick.mkdir(parents=True)
+    for where, params_file in ((out, "params/paper.yaml"), (quick, "params/quick.yaml")):
+        (where / "MANIFEST.json").write_text(json.dumps({**manifest, "params_file": params_file, "code_files": runner.code_files(clone)}))
+    (clone / "params" / "quick.yaml").write_text((clone / "params" / "quick.yaml").read_text() + "\n# touched\n")
+    assert runner.status(out, root=clone)[0] is True                        # the paper run never read quick.yaml
+    current, msg = runner.status(quick, root=clone)
+    assert current is False and "1 file(s) changed" in msg and "params/quick.yaml" in msg
+    (clone / "params" / "paper.yaml").write_text((clone / "params" / "paper.yaml").read_text() + "\n# touched\n")
+    current, msg = runner.status(quick, root=clone)                         # quick.yaml's base
+    assert current is False and "2 file(s) changed" in msg and "params/paper.yaml" in msg
+    current, msg = runner.status(out, root=clone)
+    assert current is False and "1 file(s) changed" in msg and "params/paper.yaml" in msg
+    (out / "MANIFEST.json").write_text(json.dumps(manifest))
     del manifest["total_seconds"]
     (out / "MANIFEST.json").write_text(json.dumps(manifest))
     assert runner.status(out, root=clone)[0] is False and "incomplete" in runner.status(out, root=clone)[1]
@@ -449,7 +464,8 @@ def test_utilisation_counts_idle_core_seconds_and_skips_records_without_cpu(tmp_
 def test_a_section_kernels_workers_are_counted_in_its_cpu_seconds(tmp_out, tmp_path):
     """papermill reaps the section's kernel, the kernel the package's fork server (rugbot.workers,
     when the kernel is asked to shut down) and the server the workers it forked, before the next
-    section starts, so RUSAGE_CHILDREN's delta around one execution is that section's CPU time."""
+    section starts, so RUSAGE_CHILDREN's delta around one execution is that section's CPU time. (The
+    lightest kind of server: what is reaped does not depend on what the server preloaded.)"""
     import nbformat as nbf
     d = tmp_path / "nbs"
     d.mkdir()
@@ -459,7 +475,7 @@ def test_a_section_kernels_workers_are_counted_in_its_cpu_seconds(tmp_out, tmp_p
     p = nbf.v4.new_code_cell('profile = "quick"')
     p.metadata["tags"] = ["parameters"]
     burn = ("from concurrent.futures import ProcessPoolExecutor\nfrom burnmod import burn\nfrom rugbot.workers import pool_options\n"
-            "with ProcessPoolExecutor(2, **pool_options()) as ex:\n    print(sum(ex.map(burn, [1.5, 1.5])))")
+            "with ProcessPoolExecutor(2, **pool_options(kind=\"clips\")) as ex:\n    print(sum(ex.map(burn, [1.5, 1.5])))")
     nb.cells = [p, nbf.v4.new_code_cell(burn)]
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nbf.write(nb, d / "01_burn.ipynb")

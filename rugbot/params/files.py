@@ -75,11 +75,11 @@ def apply_overrides(raw: dict, overrides: Mapping[str, Any]) -> dict:
     return out
 
 
-def _find(path_or_profile: str | Path, relative_to: Path | None = None) -> Path:
-    """The file of a profile name, a path (relative to ``relative_to``, the cwd or the repository)."""
+def _find(path_or_profile: str | Path, relative_to: Path | None = None, params_dir: Path = PARAMS_DIR) -> Path:
+    """The file of a profile name (in ``params_dir``), a path (relative to ``relative_to``, the cwd or the repository)."""
     p = Path(path_or_profile)
     if str(path_or_profile) in PROFILES:
-        return PARAMS_DIR / f"{path_or_profile}.yaml"
+        return params_dir / f"{path_or_profile}.yaml"
     if not p.is_absolute() and relative_to is not None and (relative_to / p).exists():
         return relative_to / p
     if not p.is_absolute() and not p.exists() and (REPO_ROOT / p).exists():
@@ -149,3 +149,23 @@ def _read_raw(p: Path, name: str, seen: tuple = ()) -> dict:
     if len(seen) >= 4:
         raise ParamsError(f"{name}: base: more than 4 levels of base files")
     return _merge(_read_raw(bp, f"{name}: base {base}", (*seen, str(p.resolve()))), raw)
+
+
+def files_read(path: Path, params_dir: Path = PARAMS_DIR) -> list[Path]:
+    """``path`` and the ``base:`` files under it, top first: the params files a run of ``path`` reads
+    (a profile name in a ``base:`` resolved in ``params_dir``). Stops at a file it cannot read or
+    parse, or a base that leads back: :func:`_read_raw` says why when the file is loaded."""
+    out = [path]
+    while len(out) <= 5:
+        try:
+            raw = yaml.load(out[-1].read_bytes().decode("utf-8-sig"), Loader=_StrictLoader)
+        except (OSError, UnicodeDecodeError, yaml.YAMLError):
+            break
+        base = raw.get("base") if isinstance(raw, dict) else None
+        if not isinstance(base, str) or not base:
+            break
+        nxt = _find(base, relative_to=out[-1].parent, params_dir=params_dir)
+        if nxt.resolve() in {f.resolve() for f in out}:
+            break
+        out.append(nxt)
+    return out
