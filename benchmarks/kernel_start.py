@@ -75,6 +75,8 @@ def main() -> None:
     sections = section_notebooks()
     if a.only:
         sections = [s for s in sections if s.name[:2] in a.only]
+        if not sections:
+            ap.error(f"--only {' '.join(a.only)}: no such section (two digits, e.g. 07)")
     with tempfile.TemporaryDirectory(prefix="kernel-start-") as d:
         d = Path(d)
         bare = kernel_cpu("pass", d, a.repeat)

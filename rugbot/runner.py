@@ -85,7 +85,8 @@ def status(out: str | Path = "figures", root: Path = REPO_ROOT) -> tuple[bool | 
     Returns ``(current, message)``: True when every file of :func:`code_files` is the one the
     run's ``MANIFEST.json`` recorded, False naming the files that changed (edited, added or
     removed) since, None when there is no readable manifest. Of the params files only those the
-    run read count (its ``params_file`` and the bases under it), where the manifest names one.
+    run read count (its ``params_file`` and the bases under it), where the manifest names that file
+    and records the files' hashes; otherwise every params file counts.
     """
     out = Path(out)
     out = out if out.is_absolute() else root / out
@@ -110,18 +111,24 @@ def status(out: str | Path = "figures", root: Path = REPO_ROOT) -> tuple[bool | 
     if "total_seconds" not in m:
         return False, f"{where}: incomplete -- the run that made it ({made}) stopped after {len(m.get('notebooks', {}))} section(s)"
     if not changed:
-        return True, f"{where}: current -- made by {made} from the code and params checked out now (code hash {code_hash(now)})"
+        return True, (f"{where}: current -- made by {made} from the code and params checked out now "
+                      f"(code hash {m.get('code_hash') or code_hash(now)})")
     shown = ", ".join(changed[:8]) + (f" and {len(changed) - 8} more" if len(changed) > 8 else "")
     return False, f"{where}: stale -- {len(changed)} file(s) changed since it was made ({made}): {shown}"
 
 
 def _params_read(params_file, root: Path) -> set[str] | None:
-    """The repository's params files (``params/...``) a run of ``params_file`` (its manifest's) read:
-    it and its bases. None when the manifest does not say which file it ran."""
+    """The repository's params files (``params/...``, as :func:`code_files` names them) a run of
+    ``params_file`` (its manifest's) read: it and its bases. None when the manifest does not say
+    which file it ran, or one of those files is missing or unreadable now (then every one counts)."""
     if not isinstance(params_file, str) or not params_file:
         return None
-    p = Path(params_file) if Path(params_file).is_absolute() else root / params_file
-    return {os.path.relpath(f, root) for f in files_read(p, params_dir=root / "params")}
+    chain = files_read(Path(params_file) if Path(params_file).is_absolute() else root / params_file,
+                       params_dir=root / "params")
+    if chain is None:
+        return None
+    root = root.resolve()
+    return {f.resolve().relative_to(root).as_posix() for f in chain if f.resolve().is_relative_to(root)}
 
 
 def _git_changed(commit: str, root: Path) -> list[str] | None:

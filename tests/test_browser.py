@@ -358,7 +358,7 @@ def saved_notebook(path: Path, counts: list, timeout_s: float = 30) -> dict:
             got = [c.get("execution_count") for c in nb["cells"] if c["cell_type"] == "code"]
             if got == counts:
                 return nb
-        except (OSError, ValueError, KeyError) as e:
+        except (OSError, ValueError, KeyError, TypeError) as e:
             got = f"{type(e).__name__}: {e}"
         if time.monotonic() > deadline:
             raise AssertionError(f"{path}: not saved with the page's execution counts {counts} within "

@@ -357,7 +357,17 @@ def test_status_names_the_files_changed_since_the_outputs_were_made(tmp_path):
     assert current is False and "2 file(s) changed" in msg and "params/paper.yaml" in msg
     current, msg = runner.status(out, root=clone)
     assert current is False and "1 file(s) changed" in msg and "params/paper.yaml" in msg
-    (out / "MANIFEST.json").write_text(json.dumps(manifest))
+    # a base file that is gone since: which files the run read is not known, so every one counts
+    (clone / "params" / "b.yaml").write_text("base: paper\n")
+    (clone / "params" / "mine.yaml").write_text("base: b.yaml\nprofile: mine\n")
+    mine = clone / "out" / "mine"
+    mine.mkdir()
+    (mine / "MANIFEST.json").write_text(json.dumps({**manifest, "params_file": "params/mine.yaml", "code_files": runner.code_files(clone)}))
+    (clone / "params" / "quick.yaml").write_text((clone / "params" / "quick.yaml").read_text() + "# again\n")
+    assert runner.status(mine, root=clone)[0] is True                       # mine.yaml, b.yaml, paper.yaml
+    (clone / "params" / "b.yaml").unlink()
+    current, msg = runner.status(mine, root=clone)
+    assert current is False and "2 file(s) changed" in msg and "params/b.yaml" in msg and "params/quick.yaml" in msg
     del manifest["total_seconds"]
     (out / "MANIFEST.json").write_text(json.dumps(manifest))
     assert runner.status(out, root=clone)[0] is False and "incomplete" in runner.status(out, root=clone)[1]

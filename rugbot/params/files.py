@@ -151,16 +151,17 @@ def _read_raw(p: Path, name: str, seen: tuple = ()) -> dict:
     return _merge(_read_raw(bp, f"{name}: base {base}", (*seen, str(p.resolve()))), raw)
 
 
-def files_read(path: Path, params_dir: Path = PARAMS_DIR) -> list[Path]:
+def files_read(path: Path, params_dir: Path = PARAMS_DIR) -> list[Path] | None:
     """``path`` and the ``base:`` files under it, top first: the params files a run of ``path`` reads
-    (a profile name in a ``base:`` resolved in ``params_dir``). Stops at a file it cannot read or
-    parse, or a base that leads back: :func:`_read_raw` says why when the file is loaded."""
+    (a profile name in a ``base:`` resolved in ``params_dir``). None when one of them is missing or
+    cannot be read or parsed: then which files the run read is not known from the files as they
+    are now (:func:`_read_raw` says why when the file is loaded)."""
     out = [path]
-    while len(out) <= 5:
+    while len(out) < 5:                                  # _read_raw's limit: the file and 4 bases
         try:
             raw = yaml.load(out[-1].read_bytes().decode("utf-8-sig"), Loader=_StrictLoader)
         except (OSError, UnicodeDecodeError, yaml.YAMLError):
-            break
+            return None
         base = raw.get("base") if isinstance(raw, dict) else None
         if not isinstance(base, str) or not base:
             break
