@@ -153,20 +153,26 @@ def stop_server(timeout_s: float = 10.0) -> None:
     fs._forkserver_pid = fs._forkserver_address = None
 
 
+def children(pid: int | str) -> list[int]:
+    """Process ``pid``'s children, of every thread (``/proc/<pid>/task/*/children``); OSError when
+    /proc cannot say (the process is gone)."""
+    kids = []
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        with open(f"/proc/{pid}/task/{tid}/children") as f:
+            kids += [int(k) for k in f.read().split()]
+    return kids
+
+
 def _has_live_children(pid: int) -> bool:
     """Whether process ``pid`` (the fork server) has a child that is not a zombie: a worker of a pool
     not yet shut down. True where /proc cannot say, so nothing live is ever cut off."""
     try:
-        kids = []
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                kids += f.read().split()
-        for c in kids:
+        for c in children(pid):
             with open(f"/proc/{c}/stat") as f:
                 if f.read().rsplit(")", 1)[1].split()[0] != "Z":
                     return True
         return False
-    except (OSError, IndexError):
+    except (OSError, IndexError, ValueError):
         return True
 
 

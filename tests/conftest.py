@@ -342,15 +342,13 @@ def _lower_new_sessions(nice: int, spare=None, every_s: float = 0.5) -> None:
 
 
 def _descendants(pid: int, skip: int | None) -> list[int]:
-    """``pid``'s descendants (``/proc/<pid>/task/*/children``), not entering ``skip``'s tree."""
+    """``pid``'s descendants (:func:`rugbot.workers.children`, recursively), not entering ``skip``'s tree."""
+    from rugbot.workers import children
     out, todo, seen = [], [pid], {pid}
     while todo:
         p = todo.pop()
         try:
-            kids = []
-            for tid in os.listdir(f"/proc/{p}/task"):
-                with open(f"/proc/{p}/task/{tid}/children") as f:
-                    kids += [int(k) for k in f.read().split()]
+            kids = children(p)
         except (OSError, ValueError):
             continue                        # gone
         for k in kids:

@@ -22,12 +22,7 @@ CHILD = textwrap.dedent("""
         time.sleep(600)
 
     def descendants(pid):
-        out = []
-        for tid in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{tid}/children") as f:
-                for c in f.read().split():
-                    out += [int(c)] + descendants(int(c))
-        return out
+        return [d for c in workers.children(pid) for d in (c, *descendants(c))]
 
     if __name__ == "__main__":
         kind = sys.argv[1]

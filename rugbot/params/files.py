@@ -118,9 +118,12 @@ _StrictLoader.add_implicit_resolver(
     re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
 
 
-def _read_raw(p: Path, name: str, seen: tuple = ()) -> dict:
+def _read_raw(p: Path, name: str, seen: tuple = (), params_dir: Path = PARAMS_DIR, read: list | None = None) -> dict:
     """The file's mapping, with its ``base:`` (a profile or a file it states only differences
-    from, e.g. ``quick.yaml``: ``base: paper``) merged underneath; one-line errors naming the file."""
+    from, e.g. ``quick.yaml``: ``base: paper``; a profile name is a file of ``params_dir``) merged
+    underneath; one-line errors naming the file. Each file is appended to ``read`` as it is read."""
+    if read is not None:
+        read.append(p)
     try:
         raw = yaml.load(p.read_bytes().decode("utf-8-sig"), Loader=_StrictLoader)
     except IsADirectoryError:
@@ -142,31 +145,23 @@ def _read_raw(p: Path, name: str, seen: tuple = ()) -> dict:
     base = raw.pop("base")
     if not isinstance(base, str) or not base:
         raise ParamsError(f"{name}: base: must be a profile name or a params file (got {base!r})")
-    bp = _find(base, relative_to=p.parent)
+    bp = _find(base, relative_to=p.parent, params_dir=params_dir)
     key = str(bp.resolve()) if bp.exists() else str(bp)
     if key in seen or str(p.resolve()) == key:
         raise ParamsError(f"{name}: base: {base} leads back to itself")
     if len(seen) >= 4:
         raise ParamsError(f"{name}: base: more than 4 levels of base files")
-    return _merge(_read_raw(bp, f"{name}: base {base}", (*seen, str(p.resolve()))), raw)
+    return _merge(_read_raw(bp, f"{name}: base {base}", (*seen, str(p.resolve())), params_dir, read), raw)
 
 
 def files_read(path: Path, params_dir: Path = PARAMS_DIR) -> list[Path] | None:
     """``path`` and the ``base:`` files under it, top first: the params files a run of ``path`` reads
-    (a profile name in a ``base:`` resolved in ``params_dir``). None when one of them is missing or
-    cannot be read or parsed: then which files the run read is not known from the files as they
-    are now (:func:`_read_raw` says why when the file is loaded)."""
-    out = [path]
-    while len(out) < 5:                                  # _read_raw's limit: the file and 4 bases
-        try:
-            raw = yaml.load(out[-1].read_bytes().decode("utf-8-sig"), Loader=_StrictLoader)
-        except (OSError, UnicodeDecodeError, yaml.YAMLError):
-            return None
-        base = raw.get("base") if isinstance(raw, dict) else None
-        if not isinstance(base, str) or not base:
-            break
-        nxt = _find(base, relative_to=out[-1].parent, params_dir=params_dir)
-        if nxt.resolve() in {f.resolve() for f in out}:
-            break
-        out.append(nxt)
-    return out
+    (:func:`_read_raw`'s chain, a profile name in a ``base:`` resolved in ``params_dir``). None when
+    the chain does not load now (a file missing or unreadable, a base that leads back): then which
+    files the run read is not known from the files as they are."""
+    read: list[Path] = []
+    try:
+        _read_raw(path, str(path), params_dir=params_dir, read=read)
+    except ParamsError:
+        return None
+    return read
