@@ -10,12 +10,18 @@ these two options pick from a short timing instead, since no flag says which ker
 Transformer's attention cores at batch x W x d_model / heads, through one encoder layer of
 :mod:`rugbot.models.transformer`, as many calls a step as the model makes; the LSTM network of
 :mod:`rugbot.models.lstm`), in the precision the run resolves to, on one torch thread (as each run
-of the pool trains), interleaved round by round, and takes the candidate with the lowest median.
-It takes a few seconds, once: the result is a JSON file under ``cache_dir("calibration")``, named by
-a hash of everything the choice depends on (CPU model and flags, torch's version, the C kernels'
-build key, the candidates, the shapes, the precision), written atomically and sealed; a missing,
-altered, cut-short or unreadable entry is moved aside (:func:`rugbot.cache.check_sealed`) and
-measured again.
+of the pool trains), interleaved round by round, and takes the candidate with the lowest median --
+unless an earlier candidate (the paper's kernel first: sdpa, torch) is within MARGIN of it
+(:func:`pick`). A near tie is a coin toss between measurements, and the kernels' roundings differ:
+at ``be60b0e`` a 1.3 % tie chose the LSTM's other kernel on the same host as at ``5c117bf``, and
+Table 2's LSTM F1 moved from 0.702 to 0.582 (``CHANGELOG.md``). With the margin such a host picks
+the same kernel every time.
+
+It takes a few seconds, once: the result is a JSON file under ``cache_dir("calibration")``, named
+by a hash of everything the choice depends on (CPU model and flags, torch's version, the C
+kernels' build key, the candidates, the margin, the shapes, the precision), written atomically and
+sealed; a missing, altered (its choice not the one its times give), cut-short or unreadable entry
+is moved aside (:func:`rugbot.cache.check_sealed`) and measured again.
 
 What it never does: change a run's function. Every candidate computes the same function of the
 same weights (``tests/test_engine.py``); :func:`rugbot.engine.config.resolve` puts the chosen
@@ -37,7 +43,8 @@ from dataclasses import asdict, dataclass
 from rugbot import native
 from rugbot.params import ATTENTIONS, FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM, LSTM_KERNELS, ModelParams, WindowParams
 
-VERSION = 1                                  # of the measurement; a new one measures again
+VERSION = 2                                  # of the measurement and its rule; a new one measures again
+MARGIN = 0.05                                # a later candidate must be this much faster than an earlier one
 OPTIONS = {"attention": "transformer", "lstm_kernel": "lstm"}
 CANDIDATES = {"attention": ATTENTIONS, "lstm_kernel": LSTM_KERNELS}   # every kernel; candidates() keeps those valid here
 REPS = {"attention": 10, "lstm_kernel": 5}   # timed rounds per candidate, after WARMUP ...
@@ -81,6 +88,17 @@ class Shapes:
         return {k: d[k] for k in keep}
 
 
+def pick(seconds: dict[str, float | None], cands: tuple[str, ...], margin: float = MARGIN) -> str:
+    """The first of ``cands`` (their order is the preference: the paper's kernel first) whose median
+    is within ``margin`` of the fastest; a candidate without a time (it raised) is never picked,
+    and when none has one, the first."""
+    timed = {c: seconds[c] for c in cands if seconds.get(c) is not None}
+    if not timed:
+        return cands[0]
+    best = min(timed.values())
+    return next(c for c in cands if c in timed and timed[c] <= best * (1 + margin))
+
+
 def candidates(option: str, shapes: Shapes) -> tuple[str, ...]:
     """The values of ``option`` that can run here at ``shapes`` (on the CPU)."""
     out = []
@@ -118,7 +136,7 @@ def cache_key(option: str, precision: str, shapes: Shapes, cands: tuple[str, ...
     does not import torch."""
     from importlib.metadata import version
     model, flags = _cpu()
-    return {"version": VERSION, "option": option, "candidates": list(cands), "precision": precision,
+    return {"version": VERSION, "option": option, "candidates": list(cands), "margin": MARGIN, "precision": precision,
             "shapes": shapes.of_option(option), "threads": 1, "cpu_model": model, "cpu_flags": flags,
             "machine": platform.machine(), "torch": version("torch"),
             "native": native.build_key() if "fused" in cands else None}
@@ -142,8 +160,10 @@ def choose(option: str, precision: str, shapes: Shapes, reps: int | None = None,
     if check_sealed(path, "calibration"):
         try:
             rec = json.loads(path.read_text())
-            if rec.get("key") != key or rec.get("chosen") not in cands or set(rec.get("seconds", {})) != set(cands):
-                raise ValueError("its key or choice does not match its name")
+            if rec.get("key") != key or set(rec.get("seconds", {})) != set(cands):
+                raise ValueError("its key does not match its name")
+            if rec.get("chosen") != pick(rec["seconds"], cands):
+                raise ValueError("its choice is not the one its times give")
             rec["cached"] = True
         except (OSError, ValueError, AttributeError, TypeError) as e:
             quarantine(path, "calibration", f"unreadable ({type(e).__name__}: {e})"[:160])
@@ -152,8 +172,7 @@ def choose(option: str, precision: str, shapes: Shapes, reps: int | None = None,
         t0 = time.perf_counter()
         seconds = measure(option, cands, precision, shapes, REPS[option] if reps is None else reps, warmup) \
             if len(cands) > 1 else {cands[0]: None}
-        chosen = min(cands, key=lambda c: float("inf") if seconds[c] is None else seconds[c])
-        rec = {"option": option, "chosen": chosen, "seconds": seconds, "key": key, "file": name,
+        rec = {"option": option, "chosen": pick(seconds, cands), "seconds": seconds, "key": key, "file": name,
                "measured": time.strftime("%Y-%m-%dT%H:%M:%S"), "measure_seconds": round(time.perf_counter() - t0, 2)}
         write_json(path, rec)
         seal(path)
