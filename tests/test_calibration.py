@@ -150,10 +150,10 @@ def test_on_cuda_auto_is_pytorch_s_own_path_unmeasured(cal):
     assert cal == []
 
 
-def test_a_near_tie_goes_to_the_earlier_kernel_so_a_host_picks_the_same_one_each_time():
+def test_a_near_tie_goes_to_the_earlier_kernel_so_a_host_picks_the_same_one_each_time(monkeypatch):
     """The be60b0e and 5c117bf paper runs timed the LSTM's kernels 1-2 % apart, in opposite orders, on
-    the same host; a later candidate displaces an earlier one (the paper's first) only when it is
-    MARGIN faster."""
+    the same host; pick takes the first candidate (the paper's first) whose median is within MARGIN
+    of the fastest."""
     assert calibration.MARGIN == 0.05
     assert calibration.pick({"torch": 0.1168, "fused": 0.1146}, ("torch", "fused")) == "torch"   # 5c117bf's times
     assert calibration.pick({"torch": 0.1143, "fused": 0.1158}, ("torch", "fused")) == "torch"   # be60b0e's
@@ -164,6 +164,9 @@ def test_a_near_tie_goes_to_the_earlier_kernel_so_a_host_picks_the_same_one_each
     assert calibration.pick({"sdpa": None, "matmul": 0.2, "fused": None}, ATTENTIONS) == "matmul"   # raised: never
     assert calibration.pick({"torch": None, "fused": None}, ("torch", "fused")) == "torch"
     assert calibration.pick({"torch": 0.1, "fused": 0.094}, ("torch", "fused"), margin=0.1) == "torch"
+    assert calibration.pick({"sdpa": 0.100, "matmul": 0.097, "fused": 0.094}, ATTENTIONS) == "matmul"  # within 5 % of fused
+    monkeypatch.setattr(calibration, "MARGIN", 0.01)       # the module's margin is read when pick runs
+    assert calibration.pick({"torch": 0.1168, "fused": 0.1146}, ("torch", "fused")) == "fused"
 
 
 def test_fused_is_a_candidate_only_where_it_can_run(monkeypatch):

@@ -1,5 +1,6 @@
 """``attention: auto`` and ``lstm_kernel: auto``: which of the kernels that compute the same function
-is the faster on this machine, measured once and cached (issue 31 item 3).
+to train with on this machine: the fastest, or an earlier one within 5 % of it; measured once and
+cached (issue 31 item 3).
 
 Why: the best kernel depends on the host. On the 2-core AMD host without AMX the fused C cores are
 the fast ones (``docs/performance.md``); on a host with AMX, oneDNN's bf16 products may beat the C
@@ -15,7 +16,7 @@ unless an earlier candidate (the paper's kernel first: sdpa, torch) is within MA
 (:func:`pick`). A near tie is a coin toss between measurements, and the kernels' roundings differ:
 at ``be60b0e`` a 1.3 % tie chose the LSTM's other kernel on the same host as at ``5c117bf``, and
 Table 2's LSTM F1 moved from 0.702 to 0.582 (``CHANGELOG.md``). With the margin such a host picks
-the same kernel every time.
+the same kernel every time; only times near the margin itself (about 5 % apart) can still flip.
 
 It takes a few seconds, once: the result is a JSON file under ``cache_dir("calibration")``, named
 by a hash of everything the choice depends on (CPU model and flags, torch's version, the C
@@ -44,7 +45,7 @@ from rugbot import native
 from rugbot.params import ATTENTIONS, FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM, LSTM_KERNELS, ModelParams, WindowParams
 
 VERSION = 2                                  # of the measurement and its rule; a new one measures again
-MARGIN = 0.05                                # a later candidate must be this much faster than an earlier one
+MARGIN = 0.05                                # pick: the first candidate whose median is within this of the fastest
 OPTIONS = {"attention": "transformer", "lstm_kernel": "lstm"}
 CANDIDATES = {"attention": ATTENTIONS, "lstm_kernel": LSTM_KERNELS}   # every kernel; candidates() keeps those valid here
 REPS = {"attention": 10, "lstm_kernel": 5}   # timed rounds per candidate, after WARMUP ...
@@ -88,10 +89,11 @@ class Shapes:
         return {k: d[k] for k in keep}
 
 
-def pick(seconds: dict[str, float | None], cands: tuple[str, ...], margin: float = MARGIN) -> str:
+def pick(seconds: dict[str, float | None], cands: tuple[str, ...], margin: float | None = None) -> str:
     """The first of ``cands`` (their order is the preference: the paper's kernel first) whose median
     is within ``margin`` of the fastest; a candidate without a time (it raised) is never picked,
     and when none has one, the first."""
+    margin = MARGIN if margin is None else margin
     timed = {c: seconds[c] for c in cands if seconds.get(c) is not None}
     if not timed:
         return cands[0]

@@ -2,7 +2,7 @@
 (pydantic, as the YAML says it) becomes what one neural run really does on this machine.
 
 Resolved means: ``device: auto`` is a device, ``precision: auto`` a precision, ``attention: auto``
-and ``lstm_kernel: auto`` the kernel this machine's calibration found faster (:mod:`rugbot.engine.calibration`,
+and ``lstm_kernel: auto`` the kernel this machine's calibration picks (:func:`rugbot.engine.calibration.pick`,
 measured once per machine and cached; every candidate computes the same function), an option that needs
 the C kernels and cannot have them is its documented fallback (with one warning), on CUDA the
 CPU-only options are PyTorch's own, and an option a model does not use is ``None`` (so it neither
@@ -98,7 +98,7 @@ def resolve(train: TrainParams, model: str, cuda_available: bool | None = None, 
 
 
 def _calibrated(option: str, train: TrainParams, precision: str, models, width, masks: str | None = None) -> str:
-    """The faster kernel for ``option`` here, from this machine's calibration (cached)."""
+    """The kernel ``option`` trains with here, from this machine's calibration (cached)."""
     from rugbot.engine import calibration
     return calibration.choose(option, precision, calibration.Shapes.of(train, models, width, masks))["chosen"]
 
