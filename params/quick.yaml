@@ -39,25 +39,25 @@ vision:                     # §2.5
   smolvlm_frames: 4         # paper: a 64-frame smoke test
 
 domain:                     # quick: the sizes of notebook 10's quick diagnostics (sensitivity, below)
-  folds: 3
-  max_iter: 25
+  folds: 2
+  max_iter: 10
   bootstrap: 50
 
 beyond:
   second_demonstrator:
     n_clips: 2
 
-sensitivity:
-  folds: 3
-  max_iter: 25
+sensitivity:                # quick: each size near its floor (the diagnostics' trees, frames and runs: notebook 10's time)
+  folds: 2
+  max_iter: 10
   bootstrap: 50
-  pair_frames_per_class: 150
-  channel_frames: 1000
-  lstm_train_windows: 1000
+  pair_frames_per_class: 50
+  channel_frames: 300
+  lstm_train_windows: 500
   clips: 3                  # quick: one clip a split (each variant renders its own three)
   split: {train: 1, val: 1, test: 1}
   sim_episodes: 2
-  train_windows: 1000
+  train_windows: 500
   models: [logreg_frame, transformer]
   ablation_regimes: []
 
@@ -69,9 +69,9 @@ closed_loop:
   video_width: 160
 
 data_volume:
-  sizes: [40, 80, 160, 320]
+  sizes: [40, 80]           # quick: two sizes, the fewest a curve has (8 runs in notebook 04's grid)
   render_episodes: 2        # two recordings, so the domain classifier's folds can be grouped
-  render_every: 6           # 214 frames, enough for the largest mixed size's 160
+  render_every: 16          # ~80 frames, enough for the largest mixed size's 40 (the HOG domain AUC: ~80 sim, 200 real)
   models: [logreg_window, transformer]
   domain_frames: 200
   bootstrap: 50
