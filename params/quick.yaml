@@ -71,7 +71,7 @@ closed_loop:
 data_volume:
   sizes: [40, 80]           # quick: two sizes, the fewest a curve has (8 runs in notebook 04's grid)
   render_episodes: 2        # two recordings, so the domain classifier's folds can be grouped
-  render_every: 16          # ~80 frames, enough for the largest mixed size's 40 (the HOG domain AUC: ~80 sim, 200 real)
+  render_every: 16          # enough sim frames for the largest mixed size's 40 (the HOG domain AUC then reads 40 sim, 200 real)
   models: [logreg_window, transformer]
   domain_frames: 200
   bootstrap: 50

@@ -93,7 +93,7 @@ def test_the_choice_is_measured_once_then_read_from_the_cache(cal):
     assert cal == ["attention", "attention"]
 
 
-@pytest.mark.parametrize("damage", ["cut", "altered", "resealed_nonsense"])
+@pytest.mark.parametrize("damage", ["cut", "altered", "resealed_nonsense", "resealed_other_choice"])
 def test_a_damaged_entry_is_moved_aside_and_measured_again(cal, damage):
     from rugbot.cache import cache_dir, seal
     p = tiny(lstm_kernel="auto")
@@ -106,8 +106,15 @@ def test_a_damaged_entry_is_moved_aside_and_measured_again(cal, damage):
         rec = json.loads(text)
         rec["chosen"] = next(c for c in rec["seconds"] if c != rec["chosen"]) if len(rec["seconds"]) > 1 else "x"
         path.write_text(json.dumps(rec))
-    else:                                          # sealed, but not a record of this key
+    elif damage == "resealed_nonsense":            # sealed, but not a record of this key
         path.write_text(json.dumps({"chosen": "nonsense"}))
+        seal(path)
+    else:                                          # sealed, its key right, its choice not the one its times give
+        rec = json.loads(text)
+        rec["seconds"] = {c: 0.1 for c in rec["seconds"]}
+        rec["chosen"] = rec["key"]["candidates"][-1]      # a tie goes to the first, never the last
+        assert calibration.pick(rec["seconds"], tuple(rec["key"]["candidates"])) != rec["chosen"]
+        path.write_text(json.dumps(rec))
         seal(path)
     calibration.reset()
     assert engine(p, "lstm").lstm_kernel in LSTM_KERNELS
