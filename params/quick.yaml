@@ -62,7 +62,7 @@ sensitivity:                # quick: each size near its floor (the diagnostics' 
   ablation_regimes: []
 
 closed_loop:
-  val_episodes: 2
+  val_episodes: 1           # quick: one episode; each of the 12 classifiers still meets failed instances there (2 of 10) to choose its threshold
   test_episodes: 3
   bootstrap: 50
   video_frames: 20

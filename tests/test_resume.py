@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -69,8 +71,10 @@ def _driver(tmp_path: Path):
     return path, mod
 
 
-def _env(cache: Path) -> dict:
-    env = dict(os.environ, RUGBOT_CACHE=str(cache), RUGBOT_OUT=str(cache.parent / "out"))
+def _env(cache: Path, scratch: str) -> dict:
+    # TMPDIR: the killed driver cannot remove its multiprocessing folder (/tmp/pymp-*, the fork
+    # server's socket), so it is made in ``scratch``, which the test removes
+    env = dict(os.environ, RUGBOT_CACHE=str(cache), RUGBOT_OUT=str(cache.parent / "out"), TMPDIR=scratch)
     env.pop(PROGRESS_ENV, None)                              # no progress lines into a paper run's log
     env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     return env
@@ -111,9 +115,10 @@ def test_a_grid_killed_mid_training_resumes_without_retraining_and_gives_the_uni
     # 1. the grid, killed (SIGKILL, the driver alone: its workers must follow by themselves) once a
     #    run is stored, before the others are
     log_path = tmp_path / "first.log"          # a file, not a pipe: a surviving worker would hold a pipe open
+    scratch = tempfile.mkdtemp(prefix="rugbot-killed-")   # short: a Unix socket's path has at most 107 bytes
     with open(log_path, "wb") as log_file:
         proc = subprocess.Popen([sys.executable, str(path), str(tmp_path / "first.json")], cwd=REPO_ROOT,
-                                env=_env(cache), start_new_session=True, stdout=log_file, stderr=subprocess.STDOUT)
+                                env=_env(cache, scratch), start_new_session=True, stdout=log_file, stderr=subprocess.STDOUT)
     try:
         t0 = time.monotonic()
         while not _stored(store) and proc.poll() is None and time.monotonic() - t0 < 120:
@@ -127,6 +132,7 @@ def test_a_grid_killed_mid_training_resumes_without_retraining_and_gives_the_uni
     finally:
         for pid in _alive_in_group(proc.pid):                 # never leave a worker behind
             os.kill(pid, signal.SIGKILL)
+        shutil.rmtree(scratch, ignore_errors=True)
     log = log_path.read_text(errors="replace")[-2000:]
     assert not survivors, f"workers {survivors} outlived the killed grid by 15 s"
     assert not (tmp_path / "first.json").exists(), f"the grid finished before it could be killed:\n{log}"

@@ -1,9 +1,11 @@
 """Pool workers die with their parent: a SIGKILLed (or SIGTERMed) parent leaves no process behind,
 and they run in the environment their creator had when it built the pool."""
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import textwrap
 import time
 
@@ -58,8 +60,11 @@ def _alive(pid: int) -> bool:
 def test_killing_the_parent_ends_its_workers(tmp_path, kind, sig):
     script = tmp_path / "parent.py"
     script.write_text(CHILD)
+    # TMPDIR: the killed parent cannot remove its multiprocessing folder (/tmp/pymp-*, the fork server's
+    # socket), so it is made in a folder the test removes (short: a Unix socket's path has at most 107 bytes)
+    scratch = tempfile.mkdtemp(prefix="rugbot-killed-")
     parent = subprocess.Popen([sys.executable, str(script), kind], stdout=subprocess.PIPE, text=True,
-                              cwd=tmp_path, env={**os.environ, "PYTHONPATH": os.getcwd()})
+                              cwd=tmp_path, env={**os.environ, "PYTHONPATH": os.getcwd(), "TMPDIR": scratch})
     try:
         line = parent.stdout.readline()
         pids = [int(p) for p in line.split()]
@@ -74,6 +79,8 @@ def test_killing_the_parent_ends_its_workers(tmp_path, kind, sig):
         assert not any(_alive(p) for p in others), f"helper processes {others} outlived their parent ({sig.name})"
     finally:
         parent.kill()
+        parent.wait()
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _env(name: str) -> str | None:
