@@ -431,7 +431,8 @@ def problem():
     return w.subset(tr), y[tr], w.subset(te), y[te]
 
 
-QUICK_CACHE_GROUP = "quick-cache"  # the tests that read only the quick run's cache: one worker's, after its section 04
+QUICK_CACHE_GROUP = "quick-cache"  # the browser's tests (JupyterLab on the quick run's cache): one worker's, after its section 04
+LAB_FIXTURE = "lab"                 # tests/test_browser.py's JupyterLab, a module fixture: its tests form the group
 
 
 def pytest_collection_modifyitems(config, items):
@@ -439,21 +440,24 @@ def pytest_collection_modifyitems(config, items):
 
     * the tests that do not read the session's quick run come first, shared by both workers while
       that run goes on in the background;
-    * those that read only its cache (the browser's JupyterLab on it, the quick clips) form one
-      group, so its module fixtures (one JupyterLab, one Chromium) start once; they wait for the
-      run's section 04;
+    * those that read only its cache wait for the run's section 04. The browser's (JupyterLab
+      on that cache) form one group, so its module fixtures (one JupyterLab, one Chromium) start
+      once; the others (the quick clips) follow it, one by one, so the worker without the group
+      takes them. In one group they were about 9 s more of the suite's tail, one worker busy;
     * those that read the run's outputs come last; they wait for the whole run.
 
     Without xdist the marks do nothing and the order is the one below."""
-    first, middle, last = [], [], []
+    first, group, cache_only, last = [], [], [], []
     for item in items:
         names = set(getattr(item, "fixturenames", ()))
         if "quick_paper" in names:
             last.append(item)
-        elif "quick_cache" in names:
+        elif "quick_cache" in names and LAB_FIXTURE in names:
             item.add_marker(pytest.mark.xdist_group(QUICK_CACHE_GROUP))
             item.user_properties.append(("xdist_group", QUICK_CACHE_GROUP))    # the report names it (the summary above)
-            middle.append(item)
+            group.append(item)
+        elif "quick_cache" in names:
+            cache_only.append(item)
         else:
             first.append(item)
-    items[:] = first + middle + last
+    items[:] = first + group + cache_only + last
