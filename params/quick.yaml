@@ -62,7 +62,8 @@ sensitivity:                # quick: each size near its floor (the diagnostics' 
   ablation_regimes: []
 
 closed_loop:
-  val_episodes: 1           # quick: one episode; each of the 12 classifiers still meets failed instances there (2 of 10) to choose its threshold
+  val_episodes: 1           # quick: one episode (and one per noise level in the placement table); each classifier still meets
+                            # failed instances there (2 of 10) to choose its threshold, as tests/test_notebooks.py checks
   test_episodes: 3
   bootstrap: 50
   video_frames: 20

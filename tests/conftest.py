@@ -442,8 +442,9 @@ def pytest_collection_modifyitems(config, items):
       that run goes on in the background;
     * those that read only its cache wait for the run's section 04. The browser's (JupyterLab
       on that cache) form one group, so its module fixtures (one JupyterLab, one Chromium) start
-      once; the others (the quick clips) follow it, one by one, so the worker without the group
-      takes them. In one group they were about 9 s more of the suite's tail, one worker busy;
+      once; the others (the quick clips, the tracker-noise test) follow it, one by one, so the
+      worker without the group takes most of them. In one group they were about 9 s more of the
+      suite's tail, one worker busy;
     * those that read the run's outputs come last; they wait for the whole run.
 
     Without xdist the marks do nothing and the order is the one below."""

@@ -145,6 +145,7 @@ def test_notebook_11_scores_every_supervisor_and_writes_its_episode(quick_paper)
     assert set(C.FAULT_KINDS) <= set(faults.columns)
     th = pd.read_csv(quick_paper / "closed_loop_thresholds.csv")
     assert len(th) == len(want) - 2 and th["threshold"].between(0, 1).all()
+    assert (th["val failed"] > 0).all(), th      # each threshold chosen against failed instances, not by default
     assert (quick_paper / "closed_loop.png").stat().st_size > 20_000
     cap = cv2.VideoCapture(str(quick_paper / "closed_loop_episode.mp4"))
     n, ok = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), cap.read()[0]
