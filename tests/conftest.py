@@ -444,7 +444,9 @@ def pytest_collection_modifyitems(config, items):
       on that cache) form one group, so its module fixtures (one JupyterLab, one Chromium) start
       once; the others (the quick clips, the tracker-noise test) follow it, one by one, so the
       worker without the group takes most of them. In one group they were about 9 s more of the
-      suite's tail, one worker busy;
+      suite's tail, one worker busy. Once the quick run has finished, the group goes to the next
+      worker that asks for work, ahead of the tests still queued (``pytest_xdist_make_scheduler``):
+      it no longer competes with the run for the CPU, and the tests left are spread behind it;
     * those that read the run's outputs come last; they wait for the whole run.
 
     Without xdist the marks do nothing and the order is the one below."""
@@ -462,3 +464,24 @@ def pytest_collection_modifyitems(config, items):
         else:
             first.append(item)
     items[:] = first + group + cache_only + last
+
+
+@pytest.hookimpl(tryfirst=True, optionalhook=True)    # before pytest-xdist's own; a hook only where xdist is loaded
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadgroup`` (``make test``), with one change: once the session's quick run has
+    finished (its ``done.json``), the browser's group (``QUICK_CACHE_GROUP``) is the next unit any
+    worker is given, ahead of the tests still queued. Taken in collection order it started 25 s after
+    the run ended, and was then the suite's whole tail (docs/performance.md). Every other unit keeps
+    the collection order."""
+    if config.getvalue("dist") != "loadgroup":
+        return None
+    from xdist.scheduler import LoadGroupScheduling
+
+    class QuickRunAware(LoadGroupScheduling):
+        def _assign_work_unit(self, node) -> None:
+            done = Path(os.environ.get(QUICK_RUN_ENV, "/nonexistent")) / "done.json"     # the controller made the folder
+            if QUICK_CACHE_GROUP in self.workqueue and done.exists():
+                self.workqueue.move_to_end(QUICK_CACHE_GROUP, last=False)
+            super()._assign_work_unit(node)
+
+    return QuickRunAware(config, log)
