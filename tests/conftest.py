@@ -444,9 +444,10 @@ def pytest_collection_modifyitems(config, items):
       on that cache) form one group, so its module fixtures (one JupyterLab, one Chromium) start
       once; the others (the quick clips, the tracker-noise test) follow it, one by one, so the
       worker without the group takes most of them. In one group they were about 9 s more of the
-      suite's tail, one worker busy. Once the quick run has finished, the group goes to the next
-      worker that asks for work, ahead of the tests still queued (``pytest_xdist_make_scheduler``):
-      it no longer competes with the run for the CPU, and the tests left are spread behind it;
+      suite's tail, one worker busy. At the latest once the quick run has finished, the group goes
+      to the next worker that asks for work, ahead of the tests still queued
+      (``pytest_xdist_make_scheduler``), and the tests left are spread behind it. (Reached in
+      collection order before the run ends, on a slow host or a subset, it starts beside the run.);
     * those that read the run's outputs come last; they wait for the whole run.
 
     Without xdist the marks do nothing and the order is the one below."""
