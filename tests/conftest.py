@@ -77,6 +77,11 @@ def _quick_run_dir() -> Path:
     return Path(os.environ[QUICK_RUN_ENV])
 
 
+def _quick_run_done() -> Path:
+    """The file the quick run's launcher writes (atomically) once the run has ended: ``{"rc": ...}``."""
+    return _quick_run_dir() / "done.json"
+
+
 def _launch_quick_run(config) -> None:
     """The whole paper at quick scale, exactly as `make quick` runs it (the master notebook through
     papermill, relative paths), into the session's quick cache and ``<run>/out``."""
@@ -94,12 +99,13 @@ def _launch_quick_run(config) -> None:
                                 preexec_fn=_die_with_this_process)
     (d / "pid").write_text(str(proc.pid))
     config._rugbot_quick_run = proc
+    done = _quick_run_done()
 
     def finished():
         rc = proc.wait()
-        tmp = d / "done.json.tmp"
+        tmp = done.with_name(done.name + ".tmp")
         tmp.write_text(json.dumps({"rc": rc}))
-        os.replace(tmp, d / "done.json")
+        os.replace(tmp, done)
 
     threading.Thread(target=finished, daemon=True, name="quick-run").start()
 
@@ -157,7 +163,7 @@ def wait_quick_run(section: str | None = None) -> Path:
     section -- and return its output folder. A run that failed, or whose process is gone without a
     result, fails the test with the log's last lines (``<run>/run.log`` holds the whole log)."""
     d = _quick_run_dir()
-    out, done, pid_file = d / "out", d / "done.json", d / "pid"
+    out, done, pid_file = d / "out", _quick_run_done(), d / "pid"
     t0, gone_at = time.monotonic(), None
     while True:
         if done.exists():
@@ -396,6 +402,15 @@ def pytest_terminal_summary(terminalreporter):
 
 
 @pytest.fixture
+def killed_tmpdir():
+    """A ``TMPDIR`` for a process a test kills on purpose. Killed, it cannot remove its
+    multiprocessing folder (``/tmp/pymp-*``, the fork server's socket), so that goes here and is
+    removed after the test. Short, since a Unix socket's path has at most 107 bytes."""
+    with tempfile.TemporaryDirectory(prefix="rugbot-killed-", ignore_cleanup_errors=True) as d:
+        yield d
+
+
+@pytest.fixture
 def tmp_out(tmp_path, monkeypatch):
     """Isolated output and cache folders, inherited by papermill kernels too."""
     out, cache = tmp_path / "out", tmp_path / "cache"
@@ -442,12 +457,9 @@ def pytest_collection_modifyitems(config, items):
       that run goes on in the background;
     * those that read only its cache wait for the run's section 04. The browser's (JupyterLab
       on that cache) form one group, so its module fixtures (one JupyterLab, one Chromium) start
-      once; the others (the quick clips, the tracker-noise test) follow it, one by one, so the
-      worker without the group takes most of them. In one group they were about 9 s more of the
-      suite's tail, one worker busy. At the latest once the quick run has finished, the group goes
-      to the next worker that asks for work, ahead of the tests still queued
-      (``pytest_xdist_make_scheduler``), and the tests left are spread behind it. (Reached in
-      collection order before the run ends, on a slow host or a subset, it starts beside the run.);
+      once; the others (the quick clips, the tracker-noise test) follow it one by one, so the
+      worker without the group takes most of them. At the latest once the quick run has finished,
+      the group goes to the next worker that asks for work (``pytest_xdist_make_scheduler``);
     * those that read the run's outputs come last; they wait for the whole run.
 
     Without xdist the marks do nothing and the order is the one below."""
@@ -470,18 +482,17 @@ def pytest_collection_modifyitems(config, items):
 @pytest.hookimpl(tryfirst=True, optionalhook=True)    # before pytest-xdist's own; a hook only where xdist is loaded
 def pytest_xdist_make_scheduler(config, log):
     """``--dist loadgroup`` (``make test``), with one change: once the session's quick run has
-    finished (its ``done.json``), the browser's group (``QUICK_CACHE_GROUP``) is the next unit any
-    worker is given, ahead of the tests still queued. Taken in collection order it started 25 s after
-    the run ended, and was then the suite's whole tail (docs/performance.md). Every other unit keeps
-    the collection order."""
+    finished, the browser's group (``QUICK_CACHE_GROUP``) is the next unit any worker is given,
+    ahead of the tests still queued, so it is not the suite's tail (docs/performance.md). It can
+    only bring the group forward: reached in collection order first, it starts beside the run.
+    Every other unit keeps the collection order."""
     if config.getvalue("dist") != "loadgroup":
         return None
     from xdist.scheduler import LoadGroupScheduling
 
     class QuickRunAware(LoadGroupScheduling):
         def _assign_work_unit(self, node) -> None:
-            done = Path(os.environ.get(QUICK_RUN_ENV, "/nonexistent")) / "done.json"     # the controller made the folder
-            if QUICK_CACHE_GROUP in self.workqueue and done.exists():
+            if QUICK_CACHE_GROUP in self.workqueue and _quick_run_done().exists():   # the controller made the folder
                 self.workqueue.move_to_end(QUICK_CACHE_GROUP, last=False)
             super()._assign_work_unit(node)
 

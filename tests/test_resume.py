@@ -18,7 +18,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -70,10 +69,8 @@ def _driver(tmp_path: Path):
     return path, mod
 
 
-def _env(cache: Path, scratch: str) -> dict:
-    # TMPDIR: the killed driver cannot remove its multiprocessing folder (/tmp/pymp-*, the fork
-    # server's socket), so it is made in ``scratch``, which the test removes
-    env = dict(os.environ, RUGBOT_CACHE=str(cache), RUGBOT_OUT=str(cache.parent / "out"), TMPDIR=scratch)
+def _env(cache: Path, tmpdir: str) -> dict:
+    env = dict(os.environ, RUGBOT_CACHE=str(cache), RUGBOT_OUT=str(cache.parent / "out"), TMPDIR=tmpdir)
     env.pop(PROGRESS_ENV, None)                              # no progress lines into a paper run's log
     env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     return env
@@ -101,7 +98,7 @@ def _stored(store: Path) -> dict[str, tuple[int, int]]:
 
 
 def test_a_grid_killed_mid_training_resumes_without_retraining_and_gives_the_uninterrupted_results(
-        tmp_path, monkeypatch):
+        tmp_path, monkeypatch, killed_tmpdir):
     from rugbot import grid, runs
 
     path, drv = _driver(tmp_path)
@@ -114,24 +111,23 @@ def test_a_grid_killed_mid_training_resumes_without_retraining_and_gives_the_uni
     # 1. the grid, killed (SIGKILL, the driver alone: its workers must follow by themselves) once a
     #    run is stored, before the others are
     log_path = tmp_path / "first.log"          # a file, not a pipe: a surviving worker would hold a pipe open
-    # short (a Unix socket's path has at most 107 bytes), and removed however the block ends
-    with tempfile.TemporaryDirectory(prefix="rugbot-killed-", ignore_cleanup_errors=True) as scratch:
-        with open(log_path, "wb") as log_file:
-            proc = subprocess.Popen([sys.executable, str(path), str(tmp_path / "first.json")], cwd=REPO_ROOT,
-                                    env=_env(cache, scratch), start_new_session=True, stdout=log_file, stderr=subprocess.STDOUT)
-        try:
-            t0 = time.monotonic()
-            while not _stored(store) and proc.poll() is None and time.monotonic() - t0 < 120:
-                time.sleep(0.02)
-            proc.kill()
-            proc.wait()
-            t_kill = time.monotonic()
-            while _alive_in_group(proc.pid) and time.monotonic() - t_kill < 15:
-                time.sleep(0.1)
-            survivors = _alive_in_group(proc.pid)
-        finally:
-            for pid in _alive_in_group(proc.pid):                 # never leave a worker behind
-                os.kill(pid, signal.SIGKILL)
+    with open(log_path, "wb") as log_file:
+        proc = subprocess.Popen([sys.executable, str(path), str(tmp_path / "first.json")], cwd=REPO_ROOT,
+                                env=_env(cache, killed_tmpdir), start_new_session=True, stdout=log_file,
+                                stderr=subprocess.STDOUT)
+    try:
+        t0 = time.monotonic()
+        while not _stored(store) and proc.poll() is None and time.monotonic() - t0 < 120:
+            time.sleep(0.02)
+        proc.kill()
+        proc.wait()
+        t_kill = time.monotonic()
+        while _alive_in_group(proc.pid) and time.monotonic() - t_kill < 15:
+            time.sleep(0.1)
+        survivors = _alive_in_group(proc.pid)
+    finally:
+        for pid in _alive_in_group(proc.pid):                 # never leave a worker behind
+            os.kill(pid, signal.SIGKILL)
     log = log_path.read_text(errors="replace")[-2000:]
     assert not survivors, f"workers {survivors} outlived the killed grid by 15 s"
     assert not (tmp_path / "first.json").exists(), f"the grid finished before it could be killed:\n{log}"

@@ -4,7 +4,6 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import textwrap
 import time
 
@@ -56,29 +55,26 @@ def _alive(pid: int) -> bool:
 
 @pytest.mark.parametrize("kind", ["runs", "clips"])
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
-def test_killing_the_parent_ends_its_workers(tmp_path, kind, sig):
+def test_killing_the_parent_ends_its_workers(tmp_path, kind, sig, killed_tmpdir):
     script = tmp_path / "parent.py"
     script.write_text(CHILD)
-    # TMPDIR: the killed parent cannot remove its multiprocessing folder (/tmp/pymp-*, the fork server's
-    # socket), so it is made in a folder the test removes (short: a Unix socket's path has at most 107 bytes)
-    with tempfile.TemporaryDirectory(prefix="rugbot-killed-", ignore_cleanup_errors=True) as scratch:
-        parent = subprocess.Popen([sys.executable, str(script), kind], stdout=subprocess.PIPE, text=True,
-                                  cwd=tmp_path, env={**os.environ, "PYTHONPATH": os.getcwd(), "TMPDIR": scratch})
-        try:
-            line = parent.stdout.readline()
-            pids = [int(p) for p in line.split()]
-            assert len(pids) == 2 and all(_alive(p) for p in pids), line
-            others = [int(p) for p in parent.stdout.readline().split()]   # the fork server, the resource tracker
-            parent.send_signal(sig)
-            parent.wait(timeout=30)
-            deadline = time.time() + 15
-            while time.time() < deadline and any(_alive(p) for p in pids + others):
-                time.sleep(0.2)
-            assert not any(_alive(p) for p in pids), f"workers {pids} outlived their parent ({sig.name})"
-            assert not any(_alive(p) for p in others), f"helper processes {others} outlived their parent ({sig.name})"
-        finally:
-            parent.kill()
-            parent.wait()
+    parent = subprocess.Popen([sys.executable, str(script), kind], stdout=subprocess.PIPE, text=True, cwd=tmp_path,
+                              env={**os.environ, "PYTHONPATH": os.getcwd(), "TMPDIR": killed_tmpdir})
+    try:
+        line = parent.stdout.readline()
+        pids = [int(p) for p in line.split()]
+        assert len(pids) == 2 and all(_alive(p) for p in pids), line
+        others = [int(p) for p in parent.stdout.readline().split()]   # the fork server, the resource tracker
+        parent.send_signal(sig)
+        parent.wait(timeout=30)
+        deadline = time.time() + 15
+        while time.time() < deadline and any(_alive(p) for p in pids + others):
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in pids), f"workers {pids} outlived their parent ({sig.name})"
+        assert not any(_alive(p) for p in others), f"helper processes {others} outlived their parent ({sig.name})"
+    finally:
+        parent.kill()
+        parent.wait()
 
 
 def _env(name: str) -> str | None:
