@@ -21,6 +21,8 @@ grouped folds, the closed-loop episodes) is built from :func:`pool_options`:
   computing and writing runs for nobody. A daemon thread checks once a second that the creator
   is still alive (by pid and start time) and ends the worker otherwise; on Linux
   ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` also ends it the moment its own parent (the server) exits.
+  Once a killed creator's workers are gone, its server exits and removes the creator's
+  multiprocessing folder (``/tmp/pymp-*``, its socket's), which the creator could not (:func:`_tidy_when_orphaned`).
 """
 from __future__ import annotations
 
@@ -45,11 +47,12 @@ PR_SET_PDEATHSIG = 1
 #: grouped folds and LogReg heads never torch. ``training`` holds every other kind's modules.
 _SKLEARN = ("sklearn.linear_model", "sklearn.pipeline", "sklearn.preprocessing", "sklearn.ensemble",
             "sklearn.model_selection")
+#: Every kind starts with this module, which makes the server tidy up after a killed creator.
 PRELOAD = {
-    "training": ("rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
+    "training": ("rugbot.workers", "rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
                  "rugbot.models.transformer", "torch._dynamo", *_SKLEARN, "scipy.interpolate", "pandas"),
-    "scikit-learn": (*_SKLEARN, "scipy.interpolate", "pandas"),    # rugbot.grouped_cv's folds, the LogReg heads
-    "clips": ("scipy.interpolate", "pandas"),                    # rendering, tracking, the sim's episodes
+    "scikit-learn": ("rugbot.workers", *_SKLEARN, "scipy.interpolate", "pandas"),    # rugbot.grouped_cv's folds, the LogReg heads
+    "clips": ("rugbot.workers", "scipy.interpolate", "pandas"),                    # rendering, tracking, the sim's episodes
 }
 
 
@@ -167,11 +170,7 @@ def _has_live_children(pid: int) -> bool:
     """Whether process ``pid`` (the fork server) has a child that is not a zombie: a worker of a pool
     not yet shut down. True where /proc cannot say, so nothing live is ever cut off."""
     try:
-        for c in children(pid):
-            with open(f"/proc/{c}/stat") as f:
-                if f.read().rsplit(")", 1)[1].split()[0] != "Z":
-                    return True
-        return False
+        return any(_stat(c)[0] != "Z" for c in children(pid))
     except (OSError, IndexError, ValueError):
         return True
 
@@ -194,11 +193,17 @@ def _start(creator: int, started: str | None, env: dict, initializer, args) -> N
         initializer(*args)
 
 
+def _stat(pid: int | str) -> list[str]:
+    """The fields of ``/proc/<pid>/stat`` after the command name (so ``[0]`` is the state, field 3,
+    and ``[19]`` the start time, field 22); OSError when the process is gone."""
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().rsplit(")", 1)[1].split()
+
+
 def _start_time(pid: int) -> str | None:
     """A process's start time (``/proc/<pid>/stat`` field 22), so a reused pid is not taken for it."""
     try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rsplit(")", 1)[1].split()[19]
+        return _stat(pid)[19]
     except (OSError, IndexError):
         return None
 
@@ -211,8 +216,7 @@ def _parent_gone(parent_pid: int, started: str | None = None) -> bool:
     except PermissionError:
         return False
     try:                                         # a zombie, or another process under a reused pid
-        with open(f"/proc/{parent_pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
+        fields = _stat(parent_pid)
         return fields[0] == "Z" or (started is not None and fields[19] != started)
     except (OSError, IndexError):
         return False
@@ -237,3 +241,49 @@ def die_with_parent(parent_pid: int, started: str | None = None, interval_s: flo
     if _parent_gone(parent_pid, started):
         os._exit(1)
     threading.Thread(target=_watch, args=(parent_pid, started, interval_s), daemon=True, name="parent-watchdog").start()
+
+
+def _tidy_when_orphaned(wait_s: float = 2.0) -> None:
+    """In a fork server (this module is the first of every kind's :data:`PRELOAD`): at the server's
+    exit, if its creator is gone, remove the creator's multiprocessing folder, which holds the
+    server's socket. The server exits once its creator and their workers have all closed a pipe to
+    it. A creator that exits normally removes the folder itself (multiprocessing's finaliser); one
+    killed -- a kernel interrupted hard, a paper run stopped with SIGKILL -- cannot. A creator still
+    alive (:func:`stop_server` closed the pipe; its SIGTERM follows at once) keeps its folder: its
+    next server's socket goes there."""
+    from multiprocessing import forkserver
+
+    me, creator = os.getpid(), os.getppid()
+
+    def tidy():
+        if os.getpid() != me:                    # a process forked from the server, not the server
+            return
+        deadline = time.monotonic() + wait_s     # the pipe closes as the creator exits, a moment before
+        while os.getppid() == creator:           # the server is re-parented
+            if time.monotonic() > deadline:
+                return
+            time.sleep(0.01)
+        addr = getattr(forkserver._forkserver, "_forkserver_address", None)
+        if isinstance(addr, str) and os.path.basename(os.path.dirname(addr)).startswith("pymp-"):
+            for remove, path in ((os.unlink, addr), (os.rmdir, os.path.dirname(addr))):
+                try:
+                    remove(path)
+                except OSError:
+                    pass                         # gone already, or holding more than the socket: left as it is
+
+    atexit.register(tidy)
+
+
+def _in_fork_server() -> bool:
+    """Whether a fork server's preload is importing this module (``forkserver.main`` is on the stack)."""
+    fs = sys.modules.get("multiprocessing.forkserver")
+    f = sys._getframe(1) if fs is not None else None
+    while f is not None:
+        if f.f_code is fs.main.__code__:
+            return True
+        f = f.f_back
+    return False
+
+
+if _in_fork_server():
+    _tidy_when_orphaned()

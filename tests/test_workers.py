@@ -1,5 +1,5 @@
 """Pool workers die with their parent: a SIGKILLed (or SIGTERMed) parent leaves no process behind,
-and they run in the environment their creator had when it built the pool."""
+nor its multiprocessing folder, and they run in the environment their creator had when it built the pool."""
 import os
 import signal
 import subprocess
@@ -72,6 +72,8 @@ def test_killing_the_parent_ends_its_workers(tmp_path, kind, sig, killed_tmpdir)
             time.sleep(0.2)
         assert not any(_alive(p) for p in pids), f"workers {pids} outlived their parent ({sig.name})"
         assert not any(_alive(p) for p in others), f"helper processes {others} outlived their parent ({sig.name})"
+        left = [d for d in os.listdir(killed_tmpdir) if d.startswith("pymp-")]
+        assert left == [], f"the killed parent's multiprocessing folder (its fork server's socket) was left: {left}"
     finally:
         parent.kill()
         parent.wait()
