@@ -20,6 +20,7 @@ bare_cpu_s=<median of a bare kernel> sections=<n> imports_cpu_s=<the sum less n 
 vs_bare=<the sum over n bare kernels>x``.
 """
 import argparse
+import ast
 import json
 import re
 import resource
@@ -39,10 +40,22 @@ def _children_cpu() -> float:
 
 
 def import_lines(notebook: Path) -> list[str]:
-    """The top-level ``import`` / ``from`` lines of a notebook's code cells, in order."""
+    """The top-level import statements of a notebook's code cells, in order, each whole (one in
+    parentheses over several lines too). A cell Python cannot parse (an IPython magic) gives its
+    lines that start with ``import`` or ``from``."""
     nb = json.loads(notebook.read_text())
-    return [line for c in nb["cells"] if c["cell_type"] == "code"
-            for line in "".join(c["source"]).splitlines() if re.match(r"(import|from)\s", line)]
+    out = []
+    for c in nb["cells"]:
+        if c["cell_type"] != "code":
+            continue
+        src = "".join(c["source"])
+        try:
+            body = ast.parse(src).body
+        except SyntaxError:
+            out += [line for line in src.splitlines() if re.match(r"(import|from)\s", line)]
+            continue
+        out += [ast.get_source_segment(src, n) for n in body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    return out
 
 
 def kernel_cpu(source: str, folder: Path, repeat: int) -> list[tuple[float, float]]:

@@ -403,9 +403,10 @@ def pytest_terminal_summary(terminalreporter):
 
 @pytest.fixture
 def killed_tmpdir():
-    """A ``TMPDIR`` for a process a test kills on purpose. Killed, it cannot remove its
-    multiprocessing folder (``/tmp/pymp-*``, the fork server's socket), so that goes here and is
-    removed after the test. Short, since a Unix socket's path has at most 107 bytes."""
+    """A ``TMPDIR`` for a process a test kills on purpose, removed after the test. Killed, it cannot
+    remove what it made there itself: its multiprocessing folder (``/tmp/pymp-*``, which its fork
+    server removes; ``tests/test_workers.py`` checks that) and torch's ``torchinductor_*``. Short,
+    since a Unix socket's path has at most 107 bytes."""
     with tempfile.TemporaryDirectory(prefix="rugbot-killed-", ignore_cleanup_errors=True) as d:
         yield d
 
