@@ -90,11 +90,11 @@ train:                      # §2.4
   precision: auto           # bf16 compute from fp32 master weights where the CPU has native bf16 (avx512_bf16/AMX), else fp32 (bf16 is emulated there, half the speed)
   center_token_only: true   # last layer: the centre token only (the same function)
   dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)
-  attention: auto           # the fastest of sdpa / matmul / fused (one C pass a direction) on this machine, or the first of them within 5 % of it; timed once at these shapes, cached
-                            # (rugbot/engine/calibration.py; the same function; fused on the AMD host without AMX, docs/performance.md)
-  lstm_kernel: auto         # the faster (torch unless fused is more than 5 % faster) of torch's nn.LSTM and fused (the input and weight-gradient products as one matmul over all
-                            # frames, its cells in C; the same function) on this machine: fused was 1.45x on the host without AMX
-                            # (benchmarks/lstm_throughput.py), torch is faster on the AMD host (docs/performance.md)
+  attention: auto           # sdpa (the paper's) unless the fastest of matmul / fused (one C pass a direction) is more than 25 % faster on this machine; then the fastest;
+                            # timed once at these shapes, cached (rugbot/engine/calibration.py; the same function; fused on the AMD host without AMX, docs/performance.md)
+  lstm_kernel: auto         # torch's nn.LSTM (the paper's) unless fused (the input and weight-gradient products as one matmul over all frames, its cells in C; the same
+                            # function) is more than 25 % faster on this machine: fused was 1.45x on the host without AMX (benchmarks/lstm_throughput.py), 0.99-1.19x
+                            # on the AMD host, so torch there (benchmarks/calibration_spread.py, docs/performance.md)
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from
   # the same training (notebook 07, figures/seeds_weights); validation picks ema at this scale. Set

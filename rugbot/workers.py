@@ -48,12 +48,12 @@ PR_SET_PDEATHSIG = 1
 _SKLEARN = ("sklearn.linear_model", "sklearn.pipeline", "sklearn.preprocessing", "sklearn.ensemble",
             "sklearn.model_selection")
 #: Every kind starts with this module, which makes the server tidy up after a killed creator.
-PRELOAD = {
-    "training": ("rugbot.workers", "rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
+PRELOAD = {kind: ("rugbot.workers", *modules) for kind, modules in {
+    "training": ("rugbot.runs", "rugbot.train", "rugbot.models.conv1d", "rugbot.models.lstm",
                  "rugbot.models.transformer", "torch._dynamo", *_SKLEARN, "scipy.interpolate", "pandas"),
-    "scikit-learn": ("rugbot.workers", *_SKLEARN, "scipy.interpolate", "pandas"),    # rugbot.grouped_cv's folds, the LogReg heads
-    "clips": ("rugbot.workers", "scipy.interpolate", "pandas"),                    # rendering, tracking, the sim's episodes
-}
+    "scikit-learn": (*_SKLEARN, "scipy.interpolate", "pandas"),    # rugbot.grouped_cv's folds, the LogReg heads
+    "clips": ("scipy.interpolate", "pandas"),                      # rendering, tracking, the sim's episodes
+}.items()}
 
 
 _STOP_AT_EXIT = []
@@ -147,13 +147,20 @@ def stop_server(timeout_s: float = 10.0) -> None:
             time.sleep(0.02)
     except ChildProcessError:
         pass
-    addr = getattr(fs, "_forkserver_address", None)
-    if isinstance(addr, str) and not addr.startswith("\0"):   # a socket file (no abstract namespace)
-        try:
-            os.unlink(addr)
-        except OSError:
-            pass
+    _unlink_socket(getattr(fs, "_forkserver_address", None))
     fs._forkserver_pid = fs._forkserver_address = None
+
+
+def _unlink_socket(addr) -> bool:
+    """Remove the fork server's socket file at ``addr`` (not one in the abstract namespace); whether
+    ``addr`` names a file."""
+    if not isinstance(addr, str) or addr.startswith("\0"):
+        return False
+    try:
+        os.unlink(addr)
+    except OSError:
+        pass                                     # gone already
+    return True
 
 
 def children(pid: int | str) -> list[int]:
@@ -243,7 +250,10 @@ def die_with_parent(parent_pid: int, started: str | None = None, interval_s: flo
     threading.Thread(target=_watch, args=(parent_pid, started, interval_s), daemon=True, name="parent-watchdog").start()
 
 
-def _tidy_when_orphaned(wait_s: float = 2.0) -> None:
+_REPARENT_WAIT_S = 2.0
+
+
+def _tidy_when_orphaned() -> None:
     """In a fork server (this module is the first of every kind's :data:`PRELOAD`): at the server's
     exit, if its creator is gone, remove the creator's multiprocessing folder, which holds the
     server's socket. The server exits once its creator and their workers have all closed a pipe to
@@ -258,18 +268,18 @@ def _tidy_when_orphaned(wait_s: float = 2.0) -> None:
     def tidy():
         if os.getpid() != me:                    # a process forked from the server, not the server
             return
-        deadline = time.monotonic() + wait_s     # the pipe closes as the creator exits, a moment before
-        while os.getppid() == creator:           # the server is re-parented
+        deadline = time.monotonic() + _REPARENT_WAIT_S   # the pipe closes as the creator exits, a moment
+        while os.getppid() == creator:                    # before the server is re-parented
             if time.monotonic() > deadline:
                 return
             time.sleep(0.01)
         addr = getattr(forkserver._forkserver, "_forkserver_address", None)
-        if isinstance(addr, str) and os.path.basename(os.path.dirname(addr)).startswith("pymp-"):
-            for remove, path in ((os.unlink, addr), (os.rmdir, os.path.dirname(addr))):
-                try:
-                    remove(path)
-                except OSError:
-                    pass                         # gone already, or holding more than the socket: left as it is
+        folder = os.path.dirname(addr) if isinstance(addr, str) else ""
+        if os.path.basename(folder).startswith("pymp-") and _unlink_socket(addr):
+            try:
+                os.rmdir(folder)
+            except OSError:
+                pass                             # gone already, or holding more than the socket: left as it is
 
     atexit.register(tidy)
 

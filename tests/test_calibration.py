@@ -157,23 +157,47 @@ def test_on_cuda_auto_is_pytorch_s_own_path_unmeasured(cal):
     assert cal == []
 
 
-def test_a_near_tie_goes_to_the_earlier_kernel_so_a_host_picks_the_same_one_each_time(monkeypatch):
+def test_the_paper_s_kernel_keeps_its_place_unless_another_is_25_percent_faster():
     """The be60b0e and 5c117bf paper runs timed the LSTM's kernels 1-2 % apart, in opposite orders, on
-    the same host; pick takes the first candidate (the paper's first) whose median is within MARGIN
-    of the fastest."""
-    assert calibration.MARGIN == 0.05
+    the same host; pick keeps the first candidate (the paper's) unless the fastest beats it by more
+    than MARGIN, and otherwise takes the fastest (the earlier of equals)."""
+    assert calibration.MARGIN == 0.25
     assert calibration.pick({"torch": 0.1168, "fused": 0.1146}, ("torch", "fused")) == "torch"   # 5c117bf's times
     assert calibration.pick({"torch": 0.1143, "fused": 0.1158}, ("torch", "fused")) == "torch"   # be60b0e's
     assert calibration.pick({"torch": 0.3295, "fused": 0.4037}, ("torch", "fused")) == "torch"
+    assert calibration.pick({"torch": 0.124, "fused": 0.100}, ("torch", "fused")) == "torch"       # 24 % slower
+    assert calibration.pick({"torch": 0.126, "fused": 0.100}, ("torch", "fused")) == "fused"       # 26 %
     assert calibration.pick({"torch": 0.40, "fused": 0.30}, ("torch", "fused")) == "fused"
     assert calibration.pick({"sdpa": 0.1167, "matmul": 0.0953, "fused": 0.0717}, ATTENTIONS) == "fused"
-    assert calibration.pick({"sdpa": 0.12, "matmul": 0.074, "fused": 0.0717}, ATTENTIONS) == "matmul"
+    assert calibration.pick({"sdpa": 0.12, "matmul": 0.074, "fused": 0.0717}, ATTENTIONS) == "fused"   # the fastest
+    assert calibration.pick({"sdpa": 0.12, "matmul": 0.07, "fused": 0.07}, ATTENTIONS) == "matmul"    # the earlier of equals
+    assert calibration.pick({"sdpa": 0.100, "matmul": 0.097, "fused": 0.094}, ATTENTIONS) == "sdpa"   # within 25 %
     assert calibration.pick({"sdpa": None, "matmul": 0.2, "fused": None}, ATTENTIONS) == "matmul"   # raised: never
+    assert calibration.pick({"sdpa": None, "matmul": 0.2, "fused": 0.19}, ATTENTIONS) == "fused"
     assert calibration.pick({"torch": None, "fused": None}, ("torch", "fused")) == "torch"
-    assert calibration.pick({"torch": 0.1, "fused": 0.094}, ("torch", "fused"), margin=0.1) == "torch"
-    assert calibration.pick({"sdpa": 0.100, "matmul": 0.097, "fused": 0.094}, ATTENTIONS) == "matmul"  # within 5 % of fused
-    monkeypatch.setattr(calibration, "MARGIN", 0.01)       # the module's margin is read when pick runs
-    assert calibration.pick({"torch": 0.1168, "fused": 0.1146}, ("torch", "fused")) == "fused"
+    assert calibration.pick({"torch": 0.1, "fused": 0.094}, ("torch", "fused"), margin=0.01) == "fused"
+
+
+def test_the_rule_keeps_one_kernel_per_option_over_the_spread_one_host_measured():
+    """The nine paper runs' calibrations on the AVX-512 AMD host (their MANIFEST.json, c4dba46 to
+    69636d4, bf16_master): the LSTM's torch/fused ratio moved 0.99-1.19, and the rule before (the
+    first within 5 % of the fastest) picked fused in five and torch in four; pick keeps torch in all
+    nine, and takes fused where it is 1.45x (the host without AMX, fp32). Attention's matmul/fused
+    moved 1.08-1.44 (1.08 measured later): fused in every one. The margin is in the cache key."""
+    lstm = [(98.1, 88.9), (90.5, 91.6), (116.8, 114.6), (115.8, 100.3), (133.8, 130.6), (105.9, 103.1),
+            (91.6, 77.2), (112.5, 95.6), (88.3, 78.7)]                    # (torch, fused) ms a step
+    attention = [(58.0, 31.0, 25.0), (51.3, 28.5, 24.3), (69.8, 42.1, 31.3), (86.4, 47.1, 39.3),
+                 (104.4, 65.3, 45.3), (60.0, 30.9, 25.2), (74.6, 36.5, 29.7), (64.4, 30.4, 27.6),
+                 (58.0, 30.9, 22.7), (58.2, 30.7, 27.5)]                 # (sdpa, matmul, fused)
+    cands = ("torch", "fused")
+    def rule_before(s):                   # 6655ed9's: the first within 5 % of the fastest
+        return next(c for c in cands if s[c] <= min(s.values()) * 1.05)
+    assert {rule_before(dict(zip(cands, t))) for t in lstm} == {"torch", "fused"}
+    assert {calibration.pick(dict(zip(cands, t)), cands) for t in lstm} == {"torch"}
+    assert calibration.pick({"torch": 1.45, "fused": 1.0}, cands) == "fused"
+    assert {calibration.pick(dict(zip(ATTENTIONS, t)), ATTENTIONS) for t in attention} == {"fused"}
+    assert calibration.cache_key("lstm_kernel", "fp32", calibration.Shapes(), cands)["margin"] == 0.25
+    assert calibration.cache_key("lstm_kernel", "fp32", calibration.Shapes(), cands)["version"] == 3
 
 
 def test_fused_is_a_candidate_only_where_it_can_run(monkeypatch):

@@ -1,6 +1,6 @@
 """``attention: auto`` and ``lstm_kernel: auto``: which of the kernels that compute the same function
-to train with on this machine: the fastest, or an earlier one within 5 % of it; measured once and
-cached (issue 31 item 3).
+to train with on this machine: the paper's kernel, unless the fastest is more than 25 % faster than
+it; then the fastest. Measured once and cached (issue 31 item 3).
 
 Why: the best kernel depends on the host. On the 2-core AMD host without AMX the fused C cores are
 the fast ones (``docs/performance.md``); on a host with AMX, oneDNN's bf16 products may beat the C
@@ -11,12 +11,20 @@ these two options pick from a short timing instead, since no flag says which ker
 Transformer's attention cores at batch x W x d_model / heads, through one encoder layer of
 :mod:`rugbot.models.transformer`, as many calls a step as the model makes; the LSTM network of
 :mod:`rugbot.models.lstm`), in the precision the run resolves to, on one torch thread (as each run
-of the pool trains), interleaved round by round, and takes the candidate with the lowest median --
-unless an earlier candidate (the paper's kernel first: sdpa, torch) is within MARGIN of it
-(:func:`pick`). A near tie is a coin toss between measurements, and the kernels' roundings differ:
-at ``be60b0e`` a 1.3 % tie chose the LSTM's other kernel on the same host as at ``5c117bf``, and
-Table 2's LSTM F1 moved from 0.702 to 0.582 (``CHANGELOG.md``). With the margin such a host picks
-the same kernel every time; only times near the margin itself (about 5 % apart) can still flip.
+of the pool trains), interleaved round by round, and :func:`pick` chooses from the medians.
+
+Why the margin, and why 25 %: the kernels' roundings differ, and training amplifies them. At
+``be60b0e`` a 1.3 % tie chose the LSTM's other kernel on the same host as at ``5c117bf``, and Table
+2's LSTM F1 moved from 0.702 to 0.582 (``CHANGELOG.md``). A choice is stable only where the
+threshold lies outside the range over which the ratio of the kernels' times moves between runs of
+one host; inside it, a fresh clone draws its kernel by the hour. On the AVX-512 AMD host the
+committed paper runs' calibrations (``python benchmarks/calibration_spread.py --history``, nine
+in bf16_master) put the LSTM's torch/fused ratio at 0.99-1.19: the 5 % margin this rule had
+before picked fused in five and torch in four. They put attention's sdpa/fused at 2.1-2.6 and
+matmul/fused at 1.10-1.44 (1.08 in a later measurement): fused every time, by the fastest. So the
+paper's kernel keeps its place unless the fastest beats it by more than MARGIN = 25 %, and among the
+others the fastest wins. The host without AMX, which runs fp32, timed the fused LSTM at
+1.45-1.55x on one thread (``benchmarks/lstm_throughput.py``), so it keeps the fused kernel.
 
 It takes a few seconds, once: the result is a JSON file under ``cache_dir("calibration")``, named
 by a hash of everything the choice depends on (CPU model and flags, torch's version, the C
@@ -44,8 +52,8 @@ from dataclasses import asdict, dataclass
 from rugbot import native
 from rugbot.params import ATTENTIONS, FUSED_MAX_FRAMES, FUSED_MAX_HEAD_DIM, LSTM_KERNELS, ModelParams, WindowParams
 
-VERSION = 2                                  # of the measurement and its rule; a new one measures again
-MARGIN = 0.05                                # pick: the first candidate whose median is within this of the fastest
+VERSION = 3                                  # of the measurement and its rule; a new one measures again
+MARGIN = 0.25                                # pick: the paper's kernel unless the fastest is more than this faster
 OPTIONS = {"attention": "transformer", "lstm_kernel": "lstm"}
 CANDIDATES = {"attention": ATTENTIONS, "lstm_kernel": LSTM_KERNELS}   # every kernel; candidates() keeps those valid here
 REPS = {"attention": 10, "lstm_kernel": 5}   # timed rounds per candidate, after WARMUP ...
@@ -90,15 +98,15 @@ class Shapes:
 
 
 def pick(seconds: dict[str, float | None], cands: tuple[str, ...], margin: float | None = None) -> str:
-    """The first of ``cands`` (their order is the preference: the paper's kernel first) whose median
-    is within ``margin`` of the fastest; a candidate without a time (it raised) is never picked,
-    and when none has one, the first."""
+    """The first of ``cands`` (the paper's kernel) if its median is within ``margin`` (a fraction;
+    default MARGIN) of the fastest's, else the fastest (the earlier of equals). A candidate without
+    a time (it raised) is never picked; when none has one, the first."""
     margin = MARGIN if margin is None else margin
     timed = {c: seconds[c] for c in cands if seconds.get(c) is not None}
     if not timed:
         return cands[0]
-    best = min(timed.values())
-    return next(c for c in cands if c in timed and timed[c] <= best * (1 + margin))
+    fastest = min(timed, key=timed.get)
+    return cands[0] if cands[0] in timed and timed[cands[0]] <= timed[fastest] * (1 + margin) else fastest
 
 
 def candidates(option: str, shapes: Shapes) -> tuple[str, ...]:
@@ -291,11 +299,12 @@ def main(argv=None) -> None:
     import argparse
 
     from rugbot import params as params_mod
+    from rugbot.engine import calibration   # the module resolve() reads (not __main__), so "cached" says whether this run measured
     ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
     ap.add_argument("profile", nargs="?", default="paper")
     args = ap.parse_args(argv)
     p = params_mod.load(args.profile, overrides={"train.attention": "auto", "train.lstm_kernel": "auto"})
-    rec = manifest_record(p)
+    rec = calibration.manifest_record(p)
     print(json.dumps(rec, indent=1))
     print("RESULT calibration " + " ".join(
         f"{o}={r['chosen']} ({', '.join(f'{c}={s * 1e3:.1f}ms' for c, s in (r.get('seconds') or {}).items() if s)})"

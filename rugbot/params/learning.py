@@ -65,14 +65,14 @@ class TrainParams(_Section):
                             "or fused: the whole core (scores, softmax, dropout, values) in one C pass a direction, "
                             "read from and written to the projections' layouts (the same function; its dropout draws "
                             "like dropout_masks: fused; needs a C compiler, windows of at most 64 frames, "
-                            "d_model / heads at most 128); or auto: whichever of these is fastest on this machine "
-                            "(or the first of them within 5 % of the fastest), timed once at the run's shapes and precision and cached "
+                            "d_model / heads at most 128); or auto: sdpa unless the fastest of them on this machine is more "
+                            "than 25 % faster, then the fastest; timed once at the run's shapes and precision and cached "
                             "(rugbot/engine/calibration.py; the run's key holds the one chosen)")
     lstm_kernel: LstmKernel = Field(
         "torch", description="LSTM: torch's nn.LSTM (oneDNN on the CPU), or fused: each layer's input and weight-"
                              "gradient products as one matmul over all frames and the cells in C (the same function; "
-                             "needs a C compiler); or auto: the faster of the two on this machine (torch unless fused "
-                             "is more than 5 % faster), timed once at the run's shapes and precision and cached "
+                             "needs a C compiler); or auto: torch unless fused is more than 25 % faster on this "
+                             "machine, timed once at the run's shapes and precision and cached "
                              "(rugbot/engine/calibration.py; the run's key holds the one chosen)")
     device: Device = Field(
         "auto", description="auto = CUDA when torch sees a GPU, else the CPU; on CUDA the CPU-only options are left out")

@@ -1,0 +1,143 @@
+"""How far the ``auto`` kernels' timings move between calibrations of one host, and which kernel each
+rule picks from them: ``rugbot.engine.calibration.pick`` (the paper's kernel unless the fastest is
+more than MARGIN = 25 % faster, then the fastest) against the rule it replaced (the reference: the
+first candidate, in the order of preference, within 5 % of the fastest), on the same times.
+
+A rule keeps a host's choice only if its threshold lies outside the range over which the ratio of
+the kernels' times moves from one calibration to the next; otherwise a fresh clone draws its kernel
+by the hour, and the kernels' roundings differ (Table 2's LSTM moved 0.702 -> 0.582 when its kernel
+changed, ``CHANGELOG.md``).
+
+    .venv/bin/python benchmarks/calibration_spread.py              # 5 calibrations now, each in an empty cache
+    .venv/bin/python benchmarks/calibration_spread.py --history    # every committed paper run's calibration
+
+``--history`` reads ``figures/MANIFEST.json`` at every commit that changed it (``git show``), keeps
+the runs of this CPU model, and groups them by precision. Without it, it measures ``--runs``
+calibrations at the paper profile's shapes and precision, each into a new empty cache (as a fresh
+clone does), one after another. The last line is ``RESULT calibration_spread <source> runs=<n>``
+then, per option, each candidate's time over the fastest candidate's (min-max over the runs) and
+how often each kernel was picked, by ``pick`` and (``vs_``) by the reference rule.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+
+from rugbot.engine import calibration  # noqa: E402
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+
+
+def reference(seconds: dict, cands: tuple[str, ...], margin: float = 0.05) -> str:
+    """The rule of ``6655ed9`` to this change: the first of ``cands`` whose median is within ``margin`` of the fastest."""
+    timed = {c: seconds[c] for c in cands if seconds.get(c) is not None}
+    best = min(timed.values())
+    return next(c for c in cands if c in timed and timed[c] <= best * (1 + margin))
+
+
+def history(cpu_model: str) -> list[dict]:
+    """Per committed paper run of ``cpu_model``: {commit, precision, option: {candidate: seconds}}."""
+    git = ["git", "-C", ROOT]
+    commits = subprocess.run(git + ["log", "--format=%h", "--", "figures/MANIFEST.json"],
+                             capture_output=True, text=True, check=True).stdout.split()
+    out, seen = [], set()
+    for c in commits:
+        shown = subprocess.run(git + ["show", f"{c}:figures/MANIFEST.json"], capture_output=True, text=True)
+        try:
+            cal = json.loads(shown.stdout).get("calibration") or {}
+        except ValueError:
+            continue
+        run, when = {}, []
+        for option, rec in cal.items():
+            key, secs = rec.get("key") or {}, rec.get("seconds") or {}
+            if key.get("cpu_model") == cpu_model and secs and all(secs.values()):
+                run[option] = secs
+                run["precision"] = key.get("precision")
+                when.append(rec.get("measured"))
+        if len(run) > 1 and tuple(when) not in seen:   # a commit that only carried a run's MANIFEST over: once
+            seen.add(tuple(when))
+            out.append(dict(run, commit=c))
+    return out
+
+
+def measured(runs: int) -> list[dict]:
+    """``runs`` calibrations now at the paper profile's shapes, each as a fresh clone makes it."""
+    from rugbot import params
+    p = params.load("paper", overrides={"train.attention": "auto", "train.lstm_kernel": "auto"})
+    out = []
+    for i in range(runs):
+        with tempfile.TemporaryDirectory(prefix="calspread-") as d:
+            os.environ["RUGBOT_CACHE"] = d
+            calibration.reset()
+            rec = calibration.manifest_record(p)
+        run = {o: r["seconds"] for o, r in rec.items() if r.get("seconds")}
+        run["precision"] = next(iter(rec.values()))["key"]["precision"]
+        out.append(dict(run, commit=f"now#{i + 1}"))
+        print(f"calibration {i + 1}/{runs}: " + "  ".join(
+            f"{o}: " + ", ".join(f"{c} {s * 1e3:.1f} ms" for c, s in run[o].items()) for o in calibration.OPTIONS if o in run),
+            flush=True)
+    return out
+
+
+def _order(option: str, seconds: dict) -> tuple[str, ...]:
+    """The candidates timed, in the calibration's order of preference (the paper's kernel first)."""
+    return tuple(c for c in calibration.CANDIDATES[option] if c in seconds)
+
+
+def summary(runs: list[dict]) -> tuple[str, list[str]]:
+    """The RESULT fields and one table row per run."""
+    fields, rows = [], []
+    for r in runs:
+        rows.append(f"{r['commit']:>10} " + "  ".join(
+            f"{o}: " + " ".join(f"{c}={r[o][c] * 1e3:.1f}" for c in _order(o, r[o]))
+            + f" -> {calibration.pick(r[o], _order(o, r[o]))} (reference: {reference(r[o], _order(o, r[o]))})"
+            for o in calibration.OPTIONS if o in r))
+    for option in calibration.OPTIONS:
+        have = [r[option] for r in runs if option in r]
+        if not have:
+            continue
+        cands = [c for c in calibration.CANDIDATES[option] if all(c in s for s in have)]
+        ratios = collections.defaultdict(list)
+        for s in have:
+            best = min(s[c] for c in cands)
+            for c in cands:
+                ratios[c].append(s[c] / best)
+        picks = collections.Counter(calibration.pick(s, tuple(cands)) for s in have)
+        ref = collections.Counter(reference(s, tuple(cands)) for s in have)
+        fields.append(f"{option} " + " ".join(f"{c}={min(v):.2f}-{max(v):.2f}" for c, v in ratios.items())
+                      + " picks=" + ",".join(f"{c}:{n}" for c, n in sorted(picks.items()))
+                      + " vs_reference=" + ",".join(f"{c}:{n}" for c, n in sorted(ref.items())))
+    return " ".join(fields), rows
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--history", action="store_true", help="the committed paper runs' calibrations, not new ones")
+    ap.add_argument("--runs", type=int, default=5, help="calibrations to measure now (default 5)")
+    args = ap.parse_args(argv)
+    model = calibration._cpu()[0]
+    runs = history(model) if args.history else measured(args.runs)
+    if not runs:
+        sys.exit(f"calibration_spread: no committed paper run's MANIFEST.json names this CPU ({model})")
+    print(f"host: {model}; pick's MARGIN {calibration.MARGIN:g}; the reference rule's margin 0.05")
+    by_precision = collections.defaultdict(list)
+    for r in runs:
+        by_precision[r["precision"]].append(r)
+    line = ""
+    for precision, group in by_precision.items():
+        fields, rows = summary(group)
+        print(f"\n{precision} ({len(group)} runs; ms a step, then pick's choice and the reference rule's):")
+        print("\n".join(rows))
+        line += f" precision={precision} runs={len(group)} {fields}"
+    print(f"\nRESULT calibration_spread {'history' if args.history else 'measured'}{line}")
+
+
+if __name__ == "__main__":
+    main()
