@@ -12,9 +12,10 @@ changed, ``CHANGELOG.md``).
     .venv/bin/python benchmarks/calibration_spread.py --history    # every committed paper run's calibration
 
 ``--history`` reads ``figures/MANIFEST.json`` at every commit that changed it (``git show``), keeps
-the runs of this CPU model, and groups them by precision. Without it, it measures ``--runs``
-calibrations at the paper profile's shapes and precision, each into a new empty cache (as a fresh
-clone does), one after another. The last line is ``RESULT calibration_spread <source> runs=<n>``
+the runs of this CPU model name, and groups them by the CPU's flags (hashed, as the calibration's
+cache key has them: two hosts of one model name can differ) and precision. Without it, it measures
+``--runs`` calibrations at the paper profile's shapes and precision, one after another in this
+process, each into a new empty cache as a fresh clone's first run does. The last line is ``RESULT calibration_spread <source> runs=<n>``
 then, per option, each candidate's time over the fastest candidate's (min-max over the runs) and
 how often each kernel was picked, by ``pick`` and (``vs_``) by the reference rule.
 """
@@ -43,7 +44,7 @@ def reference(seconds: dict, cands: tuple[str, ...], margin: float = 0.05) -> st
 
 
 def history(cpu_model: str) -> list[dict]:
-    """Per committed paper run of ``cpu_model``: {commit, precision, option: {candidate: seconds}}."""
+    """Per committed paper run of ``cpu_model``: {commit, flags, precision, option: {candidate: seconds}}."""
     git = ["git", "-C", ROOT]
     commits = subprocess.run(git + ["log", "--format=%h", "--", "figures/MANIFEST.json"],
                              capture_output=True, text=True, check=True).stdout.split()
@@ -59,16 +60,16 @@ def history(cpu_model: str) -> list[dict]:
             key, secs = rec.get("key") or {}, rec.get("seconds") or {}
             if key.get("cpu_model") == cpu_model and secs and all(secs.values()):
                 run[option] = secs
-                run["precision"] = key.get("precision")
+                run["precision"], run["flags"] = key.get("precision"), key.get("cpu_flags")
                 when.append(rec.get("measured"))
-        if len(run) > 1 and tuple(when) not in seen:   # a commit that only carried a run's MANIFEST over: once
+        if any(o in run for o in calibration.OPTIONS) and tuple(when) not in seen:   # a commit that only carried a run's MANIFEST over: once
             seen.add(tuple(when))
             out.append(dict(run, commit=c))
     return out
 
 
 def measured(runs: int) -> list[dict]:
-    """``runs`` calibrations now at the paper profile's shapes, each as a fresh clone makes it."""
+    """``runs`` calibrations now at the paper profile's shapes, each into a new empty cache."""
     from rugbot import params
     p = params.load("paper", overrides={"train.attention": "auto", "train.lstm_kernel": "auto"})
     out = []
@@ -78,12 +79,16 @@ def measured(runs: int) -> list[dict]:
             calibration.reset()
             rec = calibration.manifest_record(p)
         run = {o: r["seconds"] for o, r in rec.items() if r.get("seconds")}
-        run["precision"] = next(iter(rec.values()))["key"]["precision"]
-        out.append(dict(run, commit=f"now#{i + 1}"))
+        key = next(iter(rec.values()))["key"]
+        out.append(dict(run, commit=f"now#{i + 1}", precision=key["precision"], flags=key["cpu_flags"]))
         print(f"calibration {i + 1}/{runs}: " + "  ".join(
-            f"{o}: " + ", ".join(f"{c} {s * 1e3:.1f} ms" for c, s in run[o].items()) for o in calibration.OPTIONS if o in run),
+            f"{o}: " + ", ".join(f"{c} {_ms(s)} ms" for c, s in run[o].items()) for o in calibration.OPTIONS if o in run),
             flush=True)
     return out
+
+
+def _ms(s: float | None) -> str:
+    return "-" if s is None else f"{s * 1e3:.1f}"
 
 
 def _order(option: str, seconds: dict) -> tuple[str, ...]:
@@ -96,14 +101,14 @@ def summary(runs: list[dict]) -> tuple[str, list[str]]:
     fields, rows = [], []
     for r in runs:
         rows.append(f"{r['commit']:>10} " + "  ".join(
-            f"{o}: " + " ".join(f"{c}={r[o][c] * 1e3:.1f}" for c in _order(o, r[o]))
+            f"{o}: " + " ".join(f"{c}={_ms(r[o][c])}" for c in _order(o, r[o]))
             + f" -> {calibration.pick(r[o], _order(o, r[o]))} (reference: {reference(r[o], _order(o, r[o]))})"
             for o in calibration.OPTIONS if o in r))
     for option in calibration.OPTIONS:
         have = [r[option] for r in runs if option in r]
         if not have:
             continue
-        cands = [c for c in calibration.CANDIDATES[option] if all(c in s for s in have)]
+        cands = [c for c in calibration.CANDIDATES[option] if all(s.get(c) for s in have)]   # timed in every run
         ratios = collections.defaultdict(list)
         for s in have:
             best = min(s[c] for c in cands)
@@ -126,16 +131,18 @@ def main(argv=None) -> None:
     runs = history(model) if args.history else measured(args.runs)
     if not runs:
         sys.exit(f"calibration_spread: no committed paper run's MANIFEST.json names this CPU ({model})")
-    print(f"host: {model}; pick's MARGIN {calibration.MARGIN:g}; the reference rule's margin 0.05")
-    by_precision = collections.defaultdict(list)
+    here = calibration._cpu()[1]
+    print(f"host: {model}, flags {here[:8]}; pick's MARGIN {calibration.MARGIN:g}; the reference rule's margin 0.05")
+    groups = collections.defaultdict(list)
     for r in runs:
-        by_precision[r["precision"]].append(r)
+        groups[(r["flags"], r["precision"])].append(r)
     line = ""
-    for precision, group in by_precision.items():
+    for (flags, precision), group in groups.items():
         fields, rows = summary(group)
-        print(f"\n{precision} ({len(group)} runs; ms a step, then pick's choice and the reference rule's):")
+        print(f"\nflags {str(flags)[:8]}{' (this host)' if flags == here else ''}, {precision}, {len(group)} runs "
+              "(ms a step, then pick's choice and the reference rule's):")
         print("\n".join(rows))
-        line += f" precision={precision} runs={len(group)} {fields}"
+        line += f" flags={str(flags)[:8]} precision={precision} runs={len(group)} {fields}"
     print(f"\nRESULT calibration_spread {'history' if args.history else 'measured'}{line}")
 
 

@@ -29,7 +29,6 @@ train:                      # §2.4
   center_token_only: false
   dropout_masks: torch
   attention: sdpa
-  lstm_kernel: torch
   max_train_windows: 2000   # quick: 16 steps an epoch at batch 128; bounds the suite's time
   bootstrap: 100
 

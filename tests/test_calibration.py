@@ -157,7 +157,7 @@ def test_on_cuda_auto_is_pytorch_s_own_path_unmeasured(cal):
     assert cal == []
 
 
-def test_the_paper_s_kernel_keeps_its_place_unless_another_is_25_percent_faster():
+def test_the_paper_s_kernel_keeps_its_place_unless_another_is_25_percent_faster(monkeypatch):
     """The be60b0e and 5c117bf paper runs timed the LSTM's kernels 1-2 % apart, in opposite orders, on
     the same host; pick keeps the first candidate (the paper's) unless the fastest beats it by more
     than MARGIN, and otherwise takes the fastest (the earlier of equals)."""
@@ -176,28 +176,39 @@ def test_the_paper_s_kernel_keeps_its_place_unless_another_is_25_percent_faster(
     assert calibration.pick({"sdpa": None, "matmul": 0.2, "fused": 0.19}, ATTENTIONS) == "fused"
     assert calibration.pick({"torch": None, "fused": None}, ("torch", "fused")) == "torch"
     assert calibration.pick({"torch": 0.1, "fused": 0.094}, ("torch", "fused"), margin=0.01) == "fused"
+    monkeypatch.setattr(calibration, "MARGIN", 0.01)       # the module's margin is read when pick runs
+    assert calibration.pick({"torch": 0.1, "fused": 0.094}, ("torch", "fused")) == "fused"
 
 
-def test_the_rule_keeps_one_kernel_per_option_over_the_spread_one_host_measured():
-    """The nine paper runs' calibrations on the AVX-512 AMD host (their MANIFEST.json, c4dba46 to
-    69636d4, bf16_master): the LSTM's torch/fused ratio moved 0.99-1.19, and the rule before (the
-    first within 5 % of the fastest) picked fused in five and torch in four; pick keeps torch in all
-    nine, and takes fused where it is 1.45x (the host without AMX, fp32). Attention's matmul/fused
-    moved 1.08-1.44 (1.08 measured later): fused in every one. The margin is in the cache key."""
+def test_the_rule_keeps_one_kernel_per_option_over_the_history_of_one_host():
+    """The nine committed paper runs' calibrations on the AVX-512 AMD host (their MANIFEST.json,
+    c4dba46 to 69636d4, bf16_master, five LSTM rounds): the LSTM's torch/fused ratio moved 0.99-1.19,
+    where the rule before (the first within 5 % of the fastest) would have picked fused in five and
+    torch in four; pick keeps torch in all nine, and takes fused where it is 1.45x (the host without
+    AMX, fp32). Attention's matmul/fused moved 1.10-1.44: fused in every one. The rule and the
+    margin are in the cache key."""
     lstm = [(98.1, 88.9), (90.5, 91.6), (116.8, 114.6), (115.8, 100.3), (133.8, 130.6), (105.9, 103.1),
             (91.6, 77.2), (112.5, 95.6), (88.3, 78.7)]                    # (torch, fused) ms a step
     attention = [(58.0, 31.0, 25.0), (51.3, 28.5, 24.3), (69.8, 42.1, 31.3), (86.4, 47.1, 39.3),
                  (104.4, 65.3, 45.3), (60.0, 30.9, 25.2), (74.6, 36.5, 29.7), (64.4, 30.4, 27.6),
-                 (58.0, 30.9, 22.7), (58.2, 30.7, 27.5)]                 # (sdpa, matmul, fused)
+                 (58.0, 30.9, 22.7)]                                      # (sdpa, matmul, fused)
     cands = ("torch", "fused")
-    def rule_before(s):                   # 6655ed9's: the first within 5 % of the fastest
-        return next(c for c in cands if s[c] <= min(s.values()) * 1.05)
-    assert {rule_before(dict(zip(cands, t))) for t in lstm} == {"torch", "fused"}
     assert {calibration.pick(dict(zip(cands, t)), cands) for t in lstm} == {"torch"}
     assert calibration.pick({"torch": 1.45, "fused": 1.0}, cands) == "fused"
     assert {calibration.pick(dict(zip(ATTENTIONS, t)), ATTENTIONS) for t in attention} == {"fused"}
-    assert calibration.cache_key("lstm_kernel", "fp32", calibration.Shapes(), cands)["margin"] == 0.25
-    assert calibration.cache_key("lstm_kernel", "fp32", calibration.Shapes(), cands)["version"] == 3
+    key = calibration.cache_key("lstm_kernel", "fp32", calibration.Shapes(), cands)
+    assert (key["margin"], key["version"]) == (0.25, 3)
+
+
+def test_the_paper_profile_trains_the_lstm_with_torch_s_kernel_unmeasured(cal):
+    """Six calibrations of 20 rounds in a row on the AVX-512 AMD host gave the LSTM's torch/fused
+    ratio 1.00-1.26, and one picked fused (benchmarks/calibration_spread.py): no rule keeps one
+    kernel there, and the kernels' roundings train to different F1s. So the paper profile names
+    torch's, and resolving it measures nothing; attention stays auto."""
+    p = load("paper")
+    assert p.train.lstm_kernel == "torch" and p.train.attention == "auto"
+    assert resolve(p.train, "lstm", cuda_available=False, models=p.models).lstm_kernel == "torch"
+    assert cal == []
 
 
 def test_fused_is_a_candidate_only_where_it_can_run(monkeypatch):

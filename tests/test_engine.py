@@ -652,16 +652,18 @@ def test_the_fused_lstm_evaluates_without_keeping_its_states_and_gives_the_same_
     assert kept == [True, True] + [False] * 8      # two layers: trained once, then evaluated four times
 
 
-def test_the_paper_profile_trains_its_lstm_with_this_machines_kernel_and_quick_with_torchs():
-    """paper: lstm_kernel: auto, the kernel the calibration picked here (fused only with the C kernels); quick: torch."""
-    from rugbot.engine import calibration
-    p = load("paper", overrides={"train.device": "cpu"})
-    cfg = resolve(p.train, "lstm", models=p.models, width=p.windows.width)
-    picked = calibration.manifest_record(p, cuda_available=False)["lstm_kernel"]["chosen"]
-    assert cfg.lstm_kernel == picked in (("torch", "fused") if native.available() else ("torch",))
-    assert models.build("lstm", models.hyper_params("lstm", p), cfg).build(13).kernel == picked
-    q = load("quick", overrides={"train.device": "cpu"})
-    assert models.build("lstm", models.hyper_params("lstm", q), resolve(q.train, "lstm")).build(13).kernel == "torch"
+def test_the_paper_and_quick_profiles_build_their_lstms_with_torch_s_kernel():
+    """paper names lstm_kernel: torch (auto drew either kernel on the AVX-512 AMD host:
+    tests/test_calibration.py), and quick inherits it; lstm_kernel: fused builds the fused kernel."""
+    for profile in ("paper", "quick"):
+        p = load(profile, overrides={"train.device": "cpu"})
+        cfg = resolve(p.train, "lstm", models=p.models, width=p.windows.width)
+        assert cfg.lstm_kernel == "torch"
+        assert models.build("lstm", models.hyper_params("lstm", p), cfg).build(13).kernel == "torch"
+    if native.available():
+        f = load("paper", overrides={"train.device": "cpu", "train.lstm_kernel": "fused"})
+        cfg = resolve(f.train, "lstm", models=f.models, width=f.windows.width)
+        assert models.build("lstm", models.hyper_params("lstm", f), cfg).build(13).kernel == "fused"
 
 
 # ------------------------------------------------------------------------------------------
@@ -678,7 +680,7 @@ def test_run_keys_are_pinned():
         "logreg_frame": "743d4b104fd832f3", "logreg_window": "dca44c775bbdec24", "lstm": "c5cfe547e1c6e35c",
         "conv1d": "b1eb371a1aa335f1", "transformer": "5a4c9a0fefc86986"}
     if native.available():              # the paper's speed options (without the C kernels they resolve otherwise)
-        # attention and lstm_kernel: auto are this machine's calibrated picks; the pinned keys are fused's
+        # attention: auto is this machine's calibrated pick, lstm_kernel torch; the pinned keys are fused's
         p = load("paper", overrides={"train.device": "cpu", "train.precision": "fp32", "train.attention": "fused",
                                      "train.lstm_kernel": "fused"})
         assert runs.make_spec(p, df, "lstm").key == "c88c42b05a443aec"

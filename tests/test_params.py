@@ -28,13 +28,15 @@ def test_paper_numbers():
 
 def test_the_faithful_training_path_is_the_codes_default_and_the_paper_profile_departs_from_it():
     """Every speed option's default is the paper's path (read by REPRODUCTION's training line and
-    benchmarks/precision_parity.py), and the paper profile turns each one away from it."""
+    benchmarks/precision_parity.py), and the paper profile turns each one away from it but the
+    LSTM's kernel (auto drew either kernel on one host: tests/test_calibration.py)."""
     want = {"precision": "fp32", "center_token_only": False, "dropout_masks": "torch", "attention": "sdpa",
             "lstm_kernel": "torch"}
     assert params.faithful_train() == want
     assert params.TrainParams().model_dump(include=set(params.SPEED_OPTIONS)) == want
     paper = params.load("paper").train
-    assert all(getattr(paper, k) != v for k, v in want.items())
+    assert all(getattr(paper, k) != v for k, v in want.items() if k != "lstm_kernel")
+    assert paper.lstm_kernel == want["lstm_kernel"]
 
 
 def test_quick_states_only_what_differs_from_paper():

@@ -16,15 +16,18 @@ of the pool trains), interleaved round by round, and :func:`pick` chooses from t
 Why the margin, and why 25 %: the kernels' roundings differ, and training amplifies them. At
 ``be60b0e`` a 1.3 % tie chose the LSTM's other kernel on the same host as at ``5c117bf``, and Table
 2's LSTM F1 moved from 0.702 to 0.582 (``CHANGELOG.md``). A choice is stable only where the
-threshold lies outside the range over which the ratio of the kernels' times moves between runs of
-one host; inside it, a fresh clone draws its kernel by the hour. On the AVX-512 AMD host the
-committed paper runs' calibrations (``python benchmarks/calibration_spread.py --history``, nine
-in bf16_master) put the LSTM's torch/fused ratio at 0.99-1.19: the 5 % margin this rule had
-before picked fused in five and torch in four. They put attention's sdpa/fused at 2.1-2.6 and
-matmul/fused at 1.10-1.44 (1.08 in a later measurement): fused every time, by the fastest. So the
-paper's kernel keeps its place unless the fastest beats it by more than MARGIN = 25 %, and among the
-others the fastest wins. The host without AMX, which runs fp32, timed the fused LSTM at
-1.45-1.55x on one thread (``benchmarks/lstm_throughput.py``), so it keeps the fused kernel.
+threshold lies outside the range over which the ratio of the kernels' times moves from one
+calibration of a host to the next; inside it, a fresh clone draws its kernel by the hour. On the
+AVX-512 AMD host the nine committed paper runs' calibrations (``python
+benchmarks/calibration_spread.py --history``; five LSTM rounds each) put the LSTM's torch/fused
+ratio at 0.99-1.19, and the first-within-5 % rule this replaces would have picked fused in five and
+torch in four. Attention's sdpa/fused was 2.1-2.6 and matmul/fused 1.10-1.44: fused every time, by
+the fastest. So the paper's kernel keeps its place unless the fastest beats it by more than MARGIN
+= 25 %, the others go by the fastest, and the LSTM is timed over 20 rounds, not 5. That settles
+attention on this host, but not the LSTM: six calibrations of 20 rounds in a row gave 1.00-1.26
+(the fused kernel's step times spread more widely than torch's), and one of the six picked fused. So ``params/paper.yaml`` sets ``lstm_kernel: torch``; ``auto``
+stays an option where the fused LSTM is far ahead (1.45-1.55x on the host without AMX, fp32,
+``benchmarks/lstm_throughput.py``; no calibration has run there yet).
 
 It takes a few seconds, once: the result is a JSON file under ``cache_dir("calibration")``, named
 by a hash of everything the choice depends on (CPU model and flags, torch's version, the C
@@ -56,9 +59,9 @@ VERSION = 3                                  # of the measurement and its rule; 
 MARGIN = 0.25                                # pick: the paper's kernel unless the fastest is more than this faster
 OPTIONS = {"attention": "transformer", "lstm_kernel": "lstm"}
 CANDIDATES = {"attention": ATTENTIONS, "lstm_kernel": LSTM_KERNELS}   # every kernel; candidates() keeps those valid here
-REPS = {"attention": 10, "lstm_kernel": 5}   # timed rounds per candidate, after WARMUP ...
+REPS = {"attention": 10, "lstm_kernel": 20}  # timed rounds per candidate, after WARMUP ... (the LSTM's steps vary most)
 WARMUP = 1
-BUDGET_S, MIN_REPS = 4.0, 3                  # ... fewer (at least MIN_REPS) once the rounds take BUDGET_S
+BUDGET_S, MIN_REPS = 10.0, 3                 # ... fewer (at least MIN_REPS) once the rounds take BUDGET_S
 _MEMO: dict[str, dict] = {}                  # this process's choices, by cache file name
 
 
