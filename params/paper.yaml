@@ -84,7 +84,7 @@ train:                      # §2.4
   lr: 0.001
   epochs: 12
   seeds: [0, 1, 2]
-  # measured speed options (not the paper's; the paper's path is fp32 / false / torch / sdpa / torch):
+  # measured speed options, and the LSTM's kernel (the paper's path is fp32 / false / torch / sdpa / torch):
   # F1 parity over the three seeds and speed-up in benchmarks/precision_parity.py, per option
   # on small data in benchmarks/train_throughput.py; why each exists: docs/engine.md
   precision: auto           # bf16 compute from fp32 master weights where the CPU has native bf16 (avx512_bf16/AMX), else fp32 (bf16 is emulated there, half the speed)
@@ -92,9 +92,9 @@ train:                      # §2.4
   dropout_masks: fused      # the same Bernoulli(1-p) masks, drawn and applied in one C pass (falls back to packed without a C compiler)
   attention: auto           # sdpa (the paper's) unless the fastest of matmul / fused (one C pass a direction) is more than 25 % faster on this machine; then the fastest;
                             # timed once at these shapes, cached (rugbot/engine/calibration.py; the same function; fused on the AMD host without AMX, docs/performance.md)
-  lstm_kernel: torch        # torch's nn.LSTM, the paper's. auto (fused unless torch's is within 25 % of it) draws either kernel on the AVX-512 AMD host, whose
-                            # torch/fused ratio moves 1.00-1.26 from one calibration to the next, and the two kernels' roundings train to different F1s
-                            # (0.582 / 0.702 for Table 2's LSTM); benchmarks/calibration_spread.py, docs/performance.md. fused: 1.45x on the host without AMX
+  lstm_kernel: torch        # torch's nn.LSTM, the paper's. auto (fused unless torch's is within 25 % of it) drew either kernel on the AVX-512 AMD host, whose
+                            # torch/fused ratio was 0.99-1.26 over its calibrations, and the two kernels' roundings train to different F1s (0.582 / 0.702
+                            # for Table 2's LSTM); benchmarks/calibration_spread.py, docs/performance.md. fused trained at 1.45x on the host without AMX
   device: auto              # CUDA when present (then bf16 autocast, torch dropout, SDPA), else the CPU
   # which weights a run keeps: last = the paper's. Every run also scores best_val, swa and ema from
   # the same training (notebook 07, figures/seeds_weights); validation picks ema at this scale. Set

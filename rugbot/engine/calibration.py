@@ -24,10 +24,10 @@ ratio at 0.99-1.19, and the first-within-5 % rule this replaces would have picke
 torch in four. Attention's sdpa/fused was 2.1-2.6 and matmul/fused 1.10-1.44: fused every time, by
 the fastest. So the paper's kernel keeps its place unless the fastest beats it by more than MARGIN
 = 25 %, the others go by the fastest, and the LSTM is timed over 20 rounds, not 5. That settles
-attention on this host, but not the LSTM: six calibrations of 20 rounds in a row gave 1.00-1.26
-(the fused kernel's step times spread more widely than torch's), and one of the six picked fused. So ``params/paper.yaml`` sets ``lstm_kernel: torch``; ``auto``
-stays an option where the fused LSTM is far ahead (1.45-1.55x on the host without AMX, fp32,
-``benchmarks/lstm_throughput.py``; no calibration has run there yet).
+attention on this host, but not the LSTM: six calibrations of 20 rounds in a row gave 1.00-1.26,
+and one of the six picked fused. So ``params/paper.yaml`` names ``lstm_kernel: torch``; ``auto``
+stays an option where the fused LSTM is far ahead (it trained at 1.45-1.55x torch's rate on the
+host without AMX, fp32, ``benchmarks/lstm_throughput.py``; no calibration has run there yet).
 
 It takes a few seconds, once: the result is a JSON file under ``cache_dir("calibration")``, named
 by a hash of everything the choice depends on (CPU model and flags, torch's version, the C
