@@ -49,7 +49,7 @@ def history(cpu_model: str) -> list[dict]:
     commits = subprocess.run(git + ["log", "--format=%h", "--", "figures/MANIFEST.json"],
                              capture_output=True, text=True, check=True).stdout.split()
     out, seen = [], set()
-    for c in commits:
+    for c in reversed(commits):        # oldest first: a run's MANIFEST carried over later is named by the commit that landed it
         shown = subprocess.run(git + ["show", f"{c}:figures/MANIFEST.json"], capture_output=True, text=True)
         try:
             cal = json.loads(shown.stdout).get("calibration") or {}
@@ -65,7 +65,7 @@ def history(cpu_model: str) -> list[dict]:
         if any(o in run for o in calibration.OPTIONS) and tuple(when) not in seen:   # a commit that only carried a run's MANIFEST over: once
             seen.add(tuple(when))
             out.append(dict(run, commit=c))
-    return out
+    return out[::-1]
 
 
 def measured(runs: int) -> list[dict]:
