@@ -16,7 +16,8 @@ the runs of this CPU model name, and groups them by the CPU's flags (hashed, as 
 cache key has them: two hosts of one model name can differ) and precision. Without it, it measures
 ``--runs`` calibrations at the paper profile's shapes and precision, one after another in this
 process, each into a new empty cache as a fresh clone's first run does. The last line is ``RESULT calibration_spread <source> runs=<n>``
-then, per option, each candidate's time over the fastest candidate's (min-max over the runs) and
+then, per option, ``n`` (the runs that timed it), each candidate's time over the fastest
+candidate's (min-max over those runs) and
 how often each kernel was picked, by ``pick`` and (``vs_``) by the reference rule.
 """
 from __future__ import annotations
@@ -116,7 +117,7 @@ def summary(runs: list[dict]) -> tuple[str, list[str]]:
                 ratios[c].append(s[c] / best)
         picks = collections.Counter(calibration.pick(s, tuple(cands)) for s in have)
         ref = collections.Counter(reference(s, tuple(cands)) for s in have)
-        fields.append(f"{option} " + " ".join(f"{c}={min(v):.2f}-{max(v):.2f}" for c, v in ratios.items())
+        fields.append(f"{option} n={len(have)} " + " ".join(f"{c}={min(v):.2f}-{max(v):.2f}" for c, v in ratios.items())
                       + " picks=" + ",".join(f"{c}:{n}" for c, n in sorted(picks.items()))
                       + " vs_reference=" + ",".join(f"{c}:{n}" for c, n in sorted(ref.items())))
     return " ".join(fields), rows
