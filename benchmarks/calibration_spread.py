@@ -10,6 +10,7 @@ changed, ``CHANGELOG.md``).
 
     .venv/bin/python benchmarks/calibration_spread.py              # 5 calibrations now, each in an empty cache
     .venv/bin/python benchmarks/calibration_spread.py --history    # every committed paper run's calibration
+    .venv/bin/python benchmarks/calibration_spread.py --networks 8 # the LSTM's step time over 8 networks a kernel
 
 ``--history`` reads ``figures/MANIFEST.json`` at every commit that changed it (``git show``), keeps
 the runs of this CPU model name, and groups them by the CPU's flags (hashed, as the calibration's
@@ -18,12 +19,15 @@ cache key has them: two hosts of one model name can differ) and precision. Witho
 process, each into a new empty cache as a fresh clone's first run does. The last line is ``RESULT calibration_spread <source> runs=<n>``
 then, per option, ``n`` (the runs that timed it), each candidate's time over the fastest
 candidate's (min-max over those runs) and
-how often each kernel was picked, by ``pick`` and (``vs_``) by the reference rule.
+how often each kernel was picked, by ``pick`` and (``vs_``) by the reference rule. ``--networks``
+instead prints ``RESULT calibration_spread networks=<n> ... fused=<range of per-network medians>
+spread=<max/min> vs_torch=<the same for torch's kernel>``.
 """
 from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import json
 import os
 import subprocess
@@ -69,15 +73,55 @@ def history(cpu_model: str) -> list[dict]:
     return out[::-1]
 
 
+@contextlib.contextmanager
+def _empty_cache():
+    """A new empty ``RUGBOT_CACHE`` and no remembered choice, as a fresh clone's first run has;
+    the caller's cache setting back afterwards."""
+    before = os.environ.get("RUGBOT_CACHE")
+    with tempfile.TemporaryDirectory(prefix="calspread-") as d:
+        os.environ["RUGBOT_CACHE"] = d
+        calibration.reset()
+        try:
+            yield
+        finally:
+            calibration.reset()
+            if before is None:
+                os.environ.pop("RUGBOT_CACHE", None)
+            else:
+                os.environ["RUGBOT_CACHE"] = before
+
+
+def networks(n: int, steps: int) -> str:
+    """The LSTM's step time per network: ``n`` networks of each kernel built one after another at
+    the paper's shapes and precision (as the calibration builds them, :func:`calibration._step`),
+    each timed over ``steps`` steps after one warm-up, on one thread. Returns the RESULT fields:
+    the per-network medians' range for each kernel and its max/min (torch's is the reference)."""
+    sys.path.insert(0, os.path.dirname(__file__))
+    from profile_step import _time           # median of timed calls after one warm-up (imports torch: only here)
+
+    from rugbot import params
+    from rugbot.engine.config import resolve
+    p = params.load("paper")
+    precision = resolve(p.train, "lstm", cuda_available=False, models=p.models, width=p.windows.width).precision
+    shapes = calibration.Shapes.of(p.train, p.models, p.windows.width)
+    medians: dict[str, list[float]] = {"torch": [], "fused": []}
+    with _empty_cache(), calibration._one_thread():          # the C kernels built into a throwaway cache
+        for i in range(n):
+            for kernel, got in medians.items():
+                got.append(_time(calibration._step("lstm_kernel", kernel, precision, shapes), steps))
+            print(f"network {i + 1}/{n}: " + "  ".join(f"{k} {_ms(v[-1])} ms" for k, v in medians.items()), flush=True)
+    def spread(v: list[float]) -> str:
+        return f"{_ms(min(v))}-{_ms(max(v))}ms spread={max(v) / min(v):.2f}"
+    return f"networks={n} steps={steps} precision={precision} fused={spread(medians['fused'])} vs_torch={spread(medians['torch'])}"
+
+
 def measured(runs: int) -> list[dict]:
     """``runs`` calibrations now at the paper profile's shapes, each into a new empty cache."""
     from rugbot import params
     p = params.load("paper", overrides={"train.attention": "auto", "train.lstm_kernel": "auto"})
     out = []
     for i in range(runs):
-        with tempfile.TemporaryDirectory(prefix="calspread-") as d:
-            os.environ["RUGBOT_CACHE"] = d
-            calibration.reset()
+        with _empty_cache():
             rec = calibration.manifest_record(p)
         run = {o: r["seconds"] for o, r in rec.items() if r.get("seconds")}
         key = next(iter(rec.values()))["key"]
@@ -127,7 +171,13 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--history", action="store_true", help="the committed paper runs' calibrations, not new ones")
     ap.add_argument("--runs", type=int, default=5, help="calibrations to measure now (default 5)")
+    ap.add_argument("--networks", type=int, default=0,
+                    help="instead: time the LSTM's kernels over this many networks each (how a kernel's speed moves between networks)")
+    ap.add_argument("--steps", type=int, default=8, help="with --networks: timed steps a network (default 8)")
     args = ap.parse_args(argv)
+    if args.networks:
+        print(f"\nRESULT calibration_spread {networks(args.networks, args.steps)}")
+        return
     model = calibration._cpu()[0]
     runs = history(model) if args.history else measured(args.runs)
     if not runs:
